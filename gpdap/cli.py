@@ -1,0 +1,83 @@
+"""The ``gpdap`` command: a click group whose subcommands load lazily from ``gpdap.commands``.
+
+Each subcommand lives in its own module ``gpdap/commands/<name>.py`` exposing ``command``
+(a :class:`click.Command`); this table is the only place that lists them, so ``gpdap --help``
+stays fast (no torch/mujoco import) and a command's heavy imports happen only when it runs.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+import click
+
+from gpdap import __version__
+from gpdap.errors import GpdapError
+
+# name -> (module, one-line help shown by `gpdap --help`)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "calibrate": ("gpdap.commands.calibrate", "Hand-eye calibration of the wrist camera (ChArUco)."),
+    "run-trial": ("gpdap.commands.run_trial", "Run one GPD-AP trial on the mock or the real arm."),
+    "replay": ("gpdap.commands.replay", "Summarise, plot, view or re-execute a trial log."),
+    "eval": ("gpdap.commands.eval", "Evaluate policies over many mock trials per level."),
+    "scene": ("gpdap.commands.scene", "Generate an occluded scene (reset module): JSON, layout sheet, wrist view."),
+    "train": ("gpdap.commands.train", "Train the GPD-AP policy in the mock and export it."),
+    "doctor": ("gpdap.commands.doctor", "Check CAN, arm, camera and calibration; print fixes."),
+    "mock-arm": ("gpdap.commands.mock_arm", "Run the mock PiPER as a process on a CAN interface."),
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module, short = COMMANDS[name]
+        cmd = importlib.import_module(module).command
+        cmd.short_help = cmd.short_help or short
+        return cmd
+
+    def format_commands(self, ctx, formatter):
+        # Short help from the table, without importing every command module.
+        rows = [(name, short) for name, (_, short) in COMMANDS.items()]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="gpdap")
+def cli():
+    """gpdap: grasp-pose-driven active perception on an AgileX PiPER with a wrist D405.
+
+    Every command runs against the MuJoCo mock by default (--backend mock); --backend real
+    talks to the arm on CAN and the camera over USB.
+    """
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: gpdap errors become one line on stderr and a non-zero exit code."""
+    try:
+        rv = cli.main(args=argv, prog_name="gpdap", standalone_mode=False)
+        if isinstance(rv, int):
+            return rv
+    except click.exceptions.Exit as e:
+        return e.exit_code
+    except click.ClickException as e:
+        e.show()
+        return e.exit_code
+    except click.exceptions.Abort:
+        click.echo("gpdap: aborted", err=True)
+        return 130
+    except KeyboardInterrupt:
+        click.echo("gpdap: interrupted; the arm was stopped", err=True)
+        return 130
+    except GpdapError as e:
+        click.echo(f"gpdap: error: {e}", err=True)
+        return getattr(e, "exit_code", 1)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per ``gpdap`` subcommand; see ``gpdap.cli.COMMANDS``."""

@@ -1,0 +1,3 @@
+from gpdap.commands._notbuilt import not_built
+
+command = not_built("calibrate", 6)

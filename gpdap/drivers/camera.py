@@ -1,0 +1,85 @@
+"""One camera interface for the real D405 and the mock: connect, read RGB-D frames, disconnect."""
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gpdap.errors import DriverTimeoutError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the colour stream (depth is aligned to it) [px]."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)  # OpenCV k1 k2 p1 p2 k3
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def to_dict(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+                "width": self.width, "height": self.height, "distortion": list(self.distortion)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Intrinsics":
+        return cls(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]), int(d["width"]),
+                   int(d["height"]), tuple(float(x) for x in d.get("distortion", (0.0,) * 5)))
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """An aligned colour + depth frame. ``depth`` in metres, 0 = invalid; ``timestamp`` monotonic [s]."""
+
+    color: np.ndarray  # (H, W, 3) uint8, RGB
+    depth: np.ndarray  # (H, W) float32 [m]
+    intrinsics: Intrinsics
+    timestamp: float
+    extra: dict = field(default_factory=dict, compare=False)  # backend-specific; never read by the policy
+
+
+class Camera(abc.ABC):
+    """Lifecycle shared by every camera: ``connect``, ``read``, ``disconnect``; a context manager."""
+
+    @abc.abstractmethod
+    def connect(self) -> None: ...
+
+    @abc.abstractmethod
+    def disconnect(self) -> None: ...
+
+    @property
+    @abc.abstractmethod
+    def is_connected(self) -> bool: ...
+
+    @property
+    @abc.abstractmethod
+    def intrinsics(self) -> Intrinsics: ...
+
+    @abc.abstractmethod
+    def read(self, timeout: float = 1.0) -> RGBDFrame:
+        """The next new frame (blocks up to ``timeout`` seconds)."""
+
+    def read_latest(self, max_age: float = 0.1) -> RGBDFrame:
+        """The newest frame, refused when it is older than ``max_age`` seconds."""
+        frame = self.read()
+        age = time.monotonic() - frame.timestamp
+        if age > max_age:
+            raise DriverTimeoutError(f"latest camera frame is {age * 1e3:.0f} ms old (max {max_age * 1e3:.0f} ms)")
+        return frame
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.disconnect()
+        return False

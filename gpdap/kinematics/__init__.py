@@ -1,0 +1,26 @@
+"""The PiPER as geometry: model, FK, IK, collision, trajectories and the safety gate.
+
+Public API (other code and outside checks use these names)::
+
+    JOINT_LIMITS                       (lower, upper) arrays [rad]
+    forward_kinematics(q, frame="tcp") -> 4x4 T_base_frame
+    solve_ik(T_base_tcp, q_seed)       -> IKResult(q, success, position_error, rotation_error, iterations)
+"""
+from gpdap.kinematics.model import (  # noqa: F401
+    GRIPPER_STROKE,
+    HOME_Q,
+    JOINT_LIMITS,
+    JOINT_LOWER,
+    JOINT_NAMES,
+    JOINT_UPPER,
+    READY_Q,
+    TCP_OFFSET,
+    build_model,
+    default_model,
+)
+from gpdap.kinematics.fk import forward_kinematics, frame_jacobian, link_poses  # noqa: F401
+
+try:  # filled in by ik.py
+    from gpdap.kinematics.ik import IKResult, solve_ik  # noqa: F401
+except ImportError:  # pragma: no cover - during bring-up only
+    pass

@@ -1,0 +1,1 @@
+"""gpdap.perception"""
