@@ -1,0 +1,209 @@
+"""The hand-eye calibration file: one validating loader and an atomic, non-regressing writer.
+
+Everything that needs the camera mount (``run-trial``, ``replay --execute``, ``doctor``) reads it
+through :func:`load_calibration`, which turns every way a file can be wrong into one
+:class:`~gpdap.errors.CalibrationError` line naming the file and the problem.
+
+File layout (YAML)::
+
+    format: gpdap-handeye/1
+    T_flange_cam: [[...4], [...4], [...4], [0, 0, 0, 1]]   # maps cam points into the flange [m]
+    intrinsics: {fx, fy, cx, cy, width, height, distortion}  # [px]
+    method: park                                              # one of METHODS
+    residuals: {validation_translation_m: ..., validation_rotation_deg: ..., ...}
+    n_poses: 20
+    timestamp: "2026-12-13T12:00:00+00:00"
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from gpdap.drivers.camera import Intrinsics
+from gpdap.errors import CalibrationError
+
+FORMAT = "gpdap-handeye/1"
+DEFAULT_CALIBRATION_PATH = Path("calib/handeye.yaml")
+METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
+REQUIRED_KEYS = ("T_flange_cam", "intrinsics", "method", "residuals", "n_poses", "timestamp")
+MAX_MOUNT_TRANSLATION = 0.3  # [m] farther from the flange than any wrist bracket could hold a camera
+ORTHONORMAL_TOL = 1e-6  # max |R^T R - I| entry
+# The residual a new result is compared on before it may replace a file (lower is better).
+QUALITY_KEY = "validation_translation_m"
+
+
+def _check_T(T, where: str) -> np.ndarray:
+    """A 4x4 rigid transform with an orthonormal right-handed rotation and a plausible translation."""
+    try:
+        T = np.array(T, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{where}T_flange_cam must be a 4x4 list of numbers") from None
+    if T.shape != (4, 4):
+        raise CalibrationError(f"{where}T_flange_cam must be 4x4, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise CalibrationError(f"{where}T_flange_cam contains NaN or infinity")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise CalibrationError(f"{where}T_flange_cam's last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > ORTHONORMAL_TOL:
+        raise CalibrationError(f"{where}T_flange_cam's rotation is not orthonormal "
+                               f"(|R^T R - I| = {err:.2g}, tolerance {ORTHONORMAL_TOL:g})")
+    if np.linalg.det(R) < 0:
+        raise CalibrationError(f"{where}T_flange_cam's rotation is a reflection (det = -1), expected det = +1")
+    dist = float(np.linalg.norm(T[:3, 3]))
+    if dist > MAX_MOUNT_TRANSLATION:
+        raise CalibrationError(f"{where}T_flange_cam's translation is {dist:.3f} m from the flange; a wrist "
+                               f"camera must be within {MAX_MOUNT_TRANSLATION} m")
+    T.setflags(write=False)
+    return T
+
+
+def _check_intrinsics(d, where: str) -> Intrinsics:
+    if isinstance(d, Intrinsics):
+        d = d.to_dict()
+    if not isinstance(d, dict):
+        raise CalibrationError(f"{where}intrinsics must be a mapping with fx, fy, cx, cy, width, height")
+    missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in d]
+    if missing:
+        raise CalibrationError(f"{where}intrinsics is missing {', '.join(missing)}")
+    try:
+        K = Intrinsics.from_dict(d)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{where}intrinsics must hold numbers (fx, fy, cx, cy [px]; width, height "
+                               f"integers; distortion a list)") from None
+    vals = [K.fx, K.fy, K.cx, K.cy, *K.distortion]
+    if not all(math.isfinite(v) for v in vals):
+        raise CalibrationError(f"{where}intrinsics contain NaN or infinity")
+    if K.width <= 0 or K.height <= 0:
+        raise CalibrationError(f"{where}intrinsics width and height must be positive, got {K.width}x{K.height}")
+    if K.fx <= 0 or K.fy <= 0:
+        raise CalibrationError(f"{where}intrinsics focal lengths must be positive, got fx={K.fx} fy={K.fy}")
+    if not (0 < K.cx < K.width and 0 < K.cy < K.height):
+        raise CalibrationError(f"{where}intrinsics principal point ({K.cx}, {K.cy}) lies outside the "
+                               f"{K.width}x{K.height} image")
+    if len(K.distortion) not in (4, 5, 8, 12, 14):
+        raise CalibrationError(f"{where}intrinsics distortion must have 4, 5, 8, 12 or 14 coefficients, "
+                               f"got {len(K.distortion)}")
+    return K
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A validated hand-eye result. ``T_flange_cam`` maps camera-frame points into the flange frame."""
+
+    T_flange_cam: np.ndarray  # (4, 4) [m], read-only
+    intrinsics: Intrinsics
+    method: str = "park"
+    residuals: dict = field(default_factory=dict)  # name -> float, e.g. validation_translation_m
+    n_poses: int = 0
+    timestamp: str = ""  # ISO 8601, UTC
+    path: Path | None = field(default=None, compare=False)
+
+    def __post_init__(self):
+        where = f"{self.path}: " if self.path is not None else ""
+        object.__setattr__(self, "T_flange_cam", _check_T(self.T_flange_cam, where))
+        object.__setattr__(self, "intrinsics", _check_intrinsics(self.intrinsics, where))
+        if self.method not in METHODS:
+            raise CalibrationError(f"{where}method {self.method!r} is unknown; expected one of {', '.join(METHODS)}")
+        if not isinstance(self.residuals, dict):
+            raise CalibrationError(f"{where}residuals must be a mapping of name -> number")
+        res = {}
+        for k, v in self.residuals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise CalibrationError(f"{where}residual {k!r} must be a finite number >= 0, got {v!r}")
+            res[str(k)] = float(v)
+        object.__setattr__(self, "residuals", res)
+        if isinstance(self.n_poses, bool) or not isinstance(self.n_poses, int) or self.n_poses < 0:
+            raise CalibrationError(f"{where}n_poses must be a non-negative integer, got {self.n_poses!r}")
+        if not isinstance(self.timestamp, str):
+            object.__setattr__(self, "timestamp", str(self.timestamp))
+        if self.path is not None:
+            object.__setattr__(self, "path", Path(self.path))
+
+    def T_base_cam(self, T_base_flange: np.ndarray) -> np.ndarray:
+        """The camera pose in the base frame, given the flange pose (e.g. ``forward_kinematics(q, "flange")``)."""
+        return np.asarray(T_base_flange, dtype=float) @ self.T_flange_cam
+
+    @property
+    def quality(self) -> float:
+        """The residual a replacement is judged on [m]; infinity when the file holds none."""
+        return self.residuals.get(QUALITY_KEY, math.inf)
+
+    def to_dict(self) -> dict:
+        return {"format": FORMAT, "T_flange_cam": self.T_flange_cam.tolist(),
+                "intrinsics": self.intrinsics.to_dict(), "method": self.method,
+                "residuals": dict(self.residuals), "n_poses": self.n_poses, "timestamp": self.timestamp}
+
+
+def now_timestamp() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def load_calibration(path=DEFAULT_CALIBRATION_PATH) -> Calibration:
+    """Read and validate a calibration file; any problem is one CalibrationError naming the file."""
+    path = Path(path)
+    if not path.exists():
+        raise CalibrationError(f"{path}: calibration file not found; run `gpdap calibrate --out {path}`")
+    if not path.is_file():
+        raise CalibrationError(f"{path}: is not a file; expected a calibration YAML written by `gpdap calibrate`")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise CalibrationError(f"{path}: cannot be read ({e.__class__.__name__}: {e})") from e
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or "syntax error"
+        raise CalibrationError(f"{path}: corrupt YAML{at} ({problem})") from e
+    if not isinstance(doc, dict):
+        raise CalibrationError(f"{path}: expected a YAML mapping with {', '.join(REQUIRED_KEYS)}; "
+                               f"got {type(doc).__name__}")
+    fmt = doc.get("format", FORMAT)
+    if fmt != FORMAT:
+        raise CalibrationError(f"{path}: format {fmt!r} is not supported; expected {FORMAT!r}")
+    missing = [k for k in REQUIRED_KEYS if k not in doc]
+    if missing:
+        raise CalibrationError(f"{path}: missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    return Calibration(T_flange_cam=doc["T_flange_cam"], intrinsics=doc["intrinsics"], method=doc["method"],
+                       residuals=doc["residuals"] or {}, n_poses=doc["n_poses"], timestamp=doc["timestamp"],
+                       path=path)
+
+
+def save_calibration(cal: Calibration, path=DEFAULT_CALIBRATION_PATH, force: bool = False) -> Path:
+    """Write ``cal`` atomically (temp file + rename). A valid existing file with a better (lower)
+    validation residual is kept unless ``force``; a corrupt or invalid one is replaced."""
+    path = Path(path)
+    if path.exists() and not force:
+        try:
+            old = load_calibration(path)
+        except CalibrationError:
+            old = None  # not a good file: replacing it is an improvement
+        if old is not None and cal.quality > old.quality:
+            raise CalibrationError(
+                f"{path}: holds a better calibration ({QUALITY_KEY} {old.quality * 1e3:.3f} mm vs "
+                f"{cal.quality * 1e3:.3f} mm now); pass --force to overwrite it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = f"# gpdap hand-eye calibration, written by `gpdap calibrate` ({cal.method}, {cal.n_poses} poses)\n"
+    text = header + yaml.safe_dump(cal.to_dict(), sort_keys=False, default_flow_style=None)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
