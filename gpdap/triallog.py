@@ -1,0 +1,352 @@
+"""The trial log: one MCAP file per trial, written incrementally, readable after a crash.
+
+Format (all channels JSON-encoded with JSON schemas, so Foxglove and the ``mcap`` CLI open it):
+
+==========================  =========================  ==========================================
+topic                       schema                     content
+==========================  =========================  ==========================================
+``/gpdap/header``           ``gpdap.Header``           config, scene spec, calibration (once)
+``/gpdap/joint_state``      ``gpdap.JointState``       measured joints [rad] + gripper [m], 200 Hz
+``/gpdap/joint_command``    ``gpdap.JointCommand``     every command actually sent (after the
+                                                       safety gate), 200 Hz
+``/camera/color``           ``foxglove.CompressedImage``  wrist RGB (PNG) at perception steps
+``/camera/depth``           ``foxglove.RawImage``      depth ``16UC1`` in 0.1 mm (D405 native)
+``/camera/calibration``     ``foxglove.CameraCalibration``  intrinsics at perception steps
+``/tf``                     ``foxglove.FrameTransforms``  base->tcp, base->cam at perception steps
+``/gpdap/grasps``           ``gpdap.Grasps``           fused grasps, (N, 17) float32 base64
+``/grasps/poses``           ``foxglove.PosesInFrame``  the fused grasps as poses (for viewers)
+``/gpdap/step``             ``gpdap.Step``             observation, action, metrics of one policy
+                                                       step; marks the step complete
+``/gpdap/event``            ``gpdap.Event``            warnings, stops, errors
+``/gpdap/outcome``          ``gpdap.Outcome``          the trial result (last message)
+==========================  =========================  ==========================================
+
+Log times are nanoseconds of the trial clock (simulated in the mock, monotonic on the real arm).
+The writer flushes a finished chunk to disk at every ``step`` so a killed process leaves a file
+that :class:`TrialLogReader` reads up to the last complete step (it then sets ``truncated``).
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import struct
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Footer, Message
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from gpdap.errors import ConfigError
+
+_B64 = {"type": "string", "contentEncoding": "base64"}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_NUMS = {"type": "array", "items": {"type": "number"}}
+
+
+def _obj(**props) -> dict:
+    return {"type": "object", "properties": props}
+
+
+SCHEMAS: dict[str, dict] = {
+    "gpdap.Header": _obj(config={"type": "object"}, scene={"type": "object"}, calibration={"type": "object"}),
+    "gpdap.JointState": _obj(t=_NUMS["items"], position=_NUMS, gripper={"type": "number"}),
+    "gpdap.JointCommand": _obj(t=_NUMS["items"], position=_NUMS, gripper={"type": "number"},
+                               phase={"type": "string"}),
+    "gpdap.Grasps": _obj(step={"type": "integer"}, count={"type": "integer"}, shape=_NUMS,
+                         dtype={"type": "string"}, data=_B64),
+    "gpdap.Step": _obj(step={"type": "integer"}, t={"type": "number"}, observation={"type": "object"},
+                       action={"type": "object"}, metrics={"type": "object"}),
+    "gpdap.Event": _obj(level={"type": "string"}, kind={"type": "string"}, message={"type": "string"}),
+    "gpdap.Outcome": {"type": "object"},
+    "foxglove.CompressedImage": _obj(timestamp=_TIME, frame_id={"type": "string"}, data=_B64,
+                                     format={"type": "string"}),
+    "foxglove.RawImage": _obj(timestamp=_TIME, frame_id={"type": "string"}, width={"type": "integer"},
+                              height={"type": "integer"}, encoding={"type": "string"},
+                              step={"type": "integer"}, data=_B64),
+    "foxglove.CameraCalibration": _obj(timestamp=_TIME, frame_id={"type": "string"},
+                                       width={"type": "integer"}, height={"type": "integer"},
+                                       distortion_model={"type": "string"}, D=_NUMS, K=_NUMS, R=_NUMS, P=_NUMS),
+    "foxglove.FrameTransforms": _obj(transforms={"type": "array", "items": _obj(
+        timestamp=_TIME, parent_frame_id={"type": "string"}, child_frame_id={"type": "string"},
+        translation=_VEC3, rotation=_QUAT)}),
+    "foxglove.PosesInFrame": _obj(timestamp=_TIME, frame_id={"type": "string"},
+                                  poses={"type": "array", "items": _POSE}),
+}
+
+TOPICS: dict[str, str] = {
+    "/gpdap/header": "gpdap.Header", "/gpdap/joint_state": "gpdap.JointState",
+    "/gpdap/joint_command": "gpdap.JointCommand", "/camera/color": "foxglove.CompressedImage",
+    "/camera/depth": "foxglove.RawImage", "/camera/calibration": "foxglove.CameraCalibration",
+    "/tf": "foxglove.FrameTransforms", "/gpdap/grasps": "gpdap.Grasps", "/grasps/poses": "foxglove.PosesInFrame",
+    "/gpdap/step": "gpdap.Step", "/gpdap/event": "gpdap.Event", "/gpdap/outcome": "gpdap.Outcome",
+}
+DEPTH_SCALE = 1e-4  # [m] per unit of the logged 16UC1 depth
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot log {type(o).__name__}")
+
+
+def _clean(o):
+    """NaN/inf are not JSON: log them as null."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.ndarray) and o.dtype.kind == "f":
+        return _clean(o.tolist())
+    return o
+
+
+def _stamp(t: float) -> dict:
+    ns = int(round(t * 1e9))
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _quat_xyzw(R: np.ndarray) -> dict:
+    from scipy.spatial.transform import Rotation
+    x, y, z, w = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    return {"x": x, "y": y, "z": z, "w": w}
+
+
+def _tf(t: float, parent: str, child: str, T: np.ndarray) -> dict:
+    return {"timestamp": _stamp(t), "parent_frame_id": parent, "child_frame_id": child,
+            "translation": dict(zip("xyz", map(float, T[:3, 3]))), "rotation": _quat_xyzw(T[:3, :3])}
+
+
+class TrialLogWriter:
+    """Writes one trial's MCAP log; a context manager. Every call takes the trial time ``t`` [s]."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._mcap = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        self._mcap.start(profile="", library="gpdap")
+        self._channels: dict[str, int] = {}
+        for topic, schema in TOPICS.items():
+            sid = self._mcap.register_schema(schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode())
+            self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
+        self._seq = 0
+        self._closed = False
+        self._mcap.flush()
+
+    def _write(self, topic: str, t: float, msg: dict) -> None:
+        data = json.dumps(_clean(msg), default=_json_default, separators=(",", ":"), allow_nan=False).encode()
+        ns = max(0, int(round(t * 1e9)))
+        self._mcap.add_message(self._channels[topic], log_time=ns, publish_time=ns, data=data, sequence=self._seq)
+        self._seq += 1
+
+    # --- content ---------------------------------------------------------------------------
+    def header(self, *, config: dict, scene: dict | None, calibration: dict | None, t: float = 0.0) -> None:
+        self._write("/gpdap/header", t, {"config": config, "scene": scene or {}, "calibration": calibration or {}})
+        self._mcap.flush()
+
+    def joint_state(self, t: float, q, gripper: float) -> None:
+        self._write("/gpdap/joint_state", t, {"t": t, "position": [float(v) for v in q], "gripper": float(gripper)})
+
+    def command(self, t: float, q, gripper: float, phase: str = "move") -> None:
+        self._write("/gpdap/joint_command", t, {"t": t, "position": [float(v) for v in q],
+                                                 "gripper": float(gripper), "phase": phase})
+
+    def rgbd(self, t: float, frame, T_base_cam: np.ndarray, T_base_tcp: np.ndarray | None = None) -> None:
+        ok, png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:  # pragma: no cover
+            raise ConfigError("could not PNG-encode the wrist image")
+        stamp = _stamp(t)
+        self._write("/camera/color", t, {"timestamp": stamp, "frame_id": "cam", "format": "png",
+                                         "data": base64.b64encode(png.tobytes()).decode()})
+        d = np.clip(np.nan_to_num(frame.depth) / DEPTH_SCALE, 0, 65535).astype("<u2")
+        self._write("/camera/depth", t, {"timestamp": stamp, "frame_id": "cam", "width": d.shape[1],
+                                         "height": d.shape[0], "encoding": "16UC1", "step": 2 * d.shape[1],
+                                         "data": base64.b64encode(d.tobytes()).decode()})
+        K = frame.intrinsics
+        P = [K.fx, 0, K.cx, 0, 0, K.fy, K.cy, 0, 0, 0, 1, 0]
+        self._write("/camera/calibration", t, {"timestamp": stamp, "frame_id": "cam", "width": K.width,
+                                               "height": K.height, "distortion_model": "plumb_bob",
+                                               "D": list(K.distortion), "K": K.K.ravel().tolist(),
+                                               "R": np.eye(3).ravel().tolist(), "P": P})
+        tfs = [_tf(t, "base", "cam", np.asarray(T_base_cam))]
+        if T_base_tcp is not None:
+            tfs.append(_tf(t, "base", "tcp", np.asarray(T_base_tcp)))
+        self._write("/tf", t, {"transforms": tfs})
+
+    def grasps(self, t: float, step: int, array: np.ndarray, max_poses: int = 64) -> None:
+        a = np.asarray(array, dtype="<f4").reshape(-1, 17)
+        self._write("/gpdap/grasps", t, {"step": step, "count": len(a), "shape": list(a.shape), "dtype": "<f4",
+                                         "data": base64.b64encode(a.tobytes()).decode()})
+        top = a[np.argsort(-a[:, 0])[:max_poses]] if len(a) else a
+        poses = [{"position": dict(zip("xyz", map(float, g[13:16]))), "orientation": _quat_xyzw(g[4:13].reshape(3, 3))}
+                 for g in top]
+        self._write("/grasps/poses", t, {"timestamp": _stamp(t), "frame_id": "base", "poses": poses})
+
+    def event(self, t: float, kind: str, message: str, level: str = "info") -> None:
+        self._write("/gpdap/event", t, {"level": level, "kind": kind, "message": message})
+
+    def step(self, t: float, step: int, *, observation: dict, action: dict, metrics: dict) -> None:
+        """Marks policy step ``step`` complete and flushes it to disk."""
+        self._write("/gpdap/step", t, {"step": step, "t": t, "observation": observation, "action": action,
+                                       "metrics": metrics})
+        self._mcap.flush()
+
+    def outcome(self, t: float, outcome: dict) -> None:
+        self._write("/gpdap/outcome", t, outcome)
+        self._mcap.flush()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._mcap.finish()
+            self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+@dataclass
+class TrialLog:
+    """Everything read back from a log, up to its last complete step."""
+
+    path: Path
+    header: dict = field(default_factory=dict)
+    steps: list[dict] = field(default_factory=list)
+    joint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) [s]
+    joint_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # (N, 6) [rad]
+    joint_gripper: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) [m]
+    command_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    command_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    command_gripper: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    command_phase: list[str] = field(default_factory=list)
+    grasps: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (step, (N, 17))
+    frames: list[dict] = field(default_factory=list)  # raw image messages (decode with decode_frame)
+    transforms: list[dict] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    outcome: dict | None = None
+    truncated: bool = False
+    complete: bool = False
+
+    def decode_frame(self, i: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """Frame i as (t [s], color (H, W, 3) uint8 RGB, depth (H, W) float32 [m])."""
+        f = self.frames[i]
+        png = np.frombuffer(base64.b64decode(f["color"]["data"]), np.uint8)
+        color = cv2.cvtColor(cv2.imdecode(png, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        d = f["depth"]
+        depth = np.frombuffer(base64.b64decode(d["data"]), "<u2").reshape(d["height"], d["width"])
+        return f["t"], color, depth.astype(np.float32) * DEPTH_SCALE
+
+    def summary(self) -> dict:
+        out = dict(self.outcome or {})
+        last = self.steps[-1]["metrics"] if self.steps else {}
+        out.setdefault("steps", len(self.steps))
+        out.setdefault("max_visibility", max((s["metrics"].get("visibility") or 0.0 for s in self.steps), default=0.0))
+        out.setdefault("min_distance", min((s["metrics"].get("distance") or math.inf for s in self.steps),
+                                           default=None))
+        out.setdefault("final_roi_score", last.get("roi_score"))
+        cfg = self.header.get("config", {})
+        out.update(log=str(self.path), truncated=self.truncated, policy=cfg.get("policy"), level=cfg.get("level"),
+                   seed=cfg.get("seed"), backend=cfg.get("backend"), joint_samples=len(self.joint_t),
+                   commands=len(self.command_t), frames=len(self.frames), events=len(self.events))
+        return out
+
+
+class TrialLogReader:
+    """Reads a trial log; a truncated one (killed writer) up to its last complete step, with a warning."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ConfigError(f"trial log {self.path} not found (expected an .mcap file written by run-trial)")
+
+    def read(self) -> TrialLog:
+        topics: dict[int, str] = {}
+        pending: list[tuple[str, float, dict]] = []  # messages since the last step marker
+        log = TrialLog(path=self.path)
+        footer = False
+        with open(self.path, "rb") as f:
+            try:
+                for rec in StreamReader(f).records:
+                    if isinstance(rec, Footer):
+                        footer = True
+                    elif hasattr(rec, "topic") and hasattr(rec, "message_encoding"):
+                        topics[rec.id] = rec.topic
+                    elif isinstance(rec, Message):
+                        topic = topics.get(rec.channel_id)
+                        msg = json.loads(rec.data)
+                        pending.append((topic, rec.log_time * 1e-9, msg))
+                        if topic in ("/gpdap/step", "/gpdap/header", "/gpdap/outcome"):
+                            self._commit(log, pending)
+                            pending = []
+            except (McapError, struct.error, EOFError, ValueError, OSError, Exception):  # noqa: BLE001
+                # a torn record or chunk at the end of a killed writer's file
+                log.truncated = True
+        if not topics and not log.header:
+            raise ConfigError(f"{self.path} is not a readable trial log (no MCAP channels found)")
+        log.complete = footer and log.outcome is not None
+        log.truncated = log.truncated or not footer or bool(pending)
+        if log.truncated:
+            warnings.warn(f"{self.path}: truncated log, read up to step {len(log.steps)}", stacklevel=2)
+        return log
+
+    @staticmethod
+    def _commit(log: TrialLog, msgs: list[tuple[str, float, dict]]) -> None:
+        js, cs, frame = [], [], None
+        for topic, t, m in msgs:
+            if topic == "/gpdap/header":
+                log.header = m
+            elif topic == "/gpdap/joint_state":
+                js.append((m["t"], m["position"], m["gripper"]))
+            elif topic == "/gpdap/joint_command":
+                cs.append((m["t"], m["position"], m["gripper"]))
+                log.command_phase.append(m.get("phase", "move"))
+            elif topic == "/camera/color":
+                frame = {"t": t, "color": m}
+            elif topic == "/camera/depth" and frame is not None:
+                frame["depth"] = m
+                log.frames.append(frame)
+                frame = None
+            elif topic == "/gpdap/grasps":
+                arr = np.frombuffer(base64.b64decode(m["data"]), m.get("dtype", "<f4")).reshape(-1, 17)
+                log.grasps.append((m["step"], arr.astype(np.float64)))
+            elif topic == "/tf":
+                log.transforms.append(m)
+            elif topic == "/gpdap/event":
+                log.events.append({"t": t, **m})
+            elif topic == "/gpdap/step":
+                log.steps.append(m)
+            elif topic == "/gpdap/outcome":
+                log.outcome = m
+        if js:
+            t, q, g = zip(*js)
+            log.joint_t = np.concatenate([log.joint_t, t])
+            log.joint_q = np.vstack([log.joint_q, np.array(q)])
+            log.joint_gripper = np.concatenate([log.joint_gripper, g])
+        if cs:
+            t, q, g = zip(*cs)
+            log.command_t = np.concatenate([log.command_t, t])
+            log.command_q = np.vstack([log.command_q, np.array(q)])
+            log.command_gripper = np.concatenate([log.command_gripper, g])
+
+
+def read_log(path: str | Path) -> TrialLog:
+    return TrialLogReader(path).read()
