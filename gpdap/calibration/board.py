@@ -1,0 +1,140 @@
+"""The ChArUco calibration board: its definition (``calib/charuco.yaml``) and printable images.
+
+Board frame (OpenCV's): origin at the outer corner of the first (black, top-left) square of the
+printed image, x to the right along the squares_x columns, y down the rows, z into the board.
+A camera looking at the printed face therefore has its optical axis roughly along board +z.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from gpdap.errors import ConfigError
+
+DEFAULT_BOARD_PATH = Path("calib/charuco.yaml")
+DICTIONARIES = tuple(n[5:] for n in dir(cv2.aruco) if n.startswith("DICT_") and n[5].isdigit())  # e.g. 4X4_50
+_DICT_SIZES = {n: int(n.split("_")[1]) for n in DICTIONARIES}
+MM_PER_INCH = 25.4
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardConfig:
+    """A ChArUco board: square counts, lengths [m] and the ArUco dictionary (e.g. ``"4X4_50"``)."""
+
+    squares_x: int = 7
+    squares_y: int = 5
+    square_length: float = 0.032  # [m]
+    marker_length: float = 0.024  # [m]
+    dictionary: str = "4X4_50"
+    legacy_pattern: bool = False  # boards printed by OpenCV < 4.6 with an even row count
+
+    def __post_init__(self):
+        name = self.dictionary.upper().removeprefix("DICT_")
+        object.__setattr__(self, "dictionary", name)
+        if name not in _DICT_SIZES:
+            raise ConfigError(f"board dictionary {self.dictionary!r} is unknown; expected one of "
+                              f"{', '.join(sorted(DICTIONARIES))}")
+        if not (isinstance(self.squares_x, int) and isinstance(self.squares_y, int)
+                and self.squares_x >= 3 and self.squares_y >= 3):
+            raise ConfigError(f"board squares must be integers >= 3, got {self.squares_x} x {self.squares_y}")
+        if not 0.001 <= self.square_length <= 0.5:
+            raise ConfigError(f"board square_length must be in metres (0.001..0.5), got {self.square_length}")
+        if not 0 < self.marker_length < self.square_length:
+            raise ConfigError(f"board marker_length must be in (0, square_length={self.square_length}) m, "
+                              f"got {self.marker_length}")
+        need = (self.squares_x * self.squares_y) // 2
+        if need > _DICT_SIZES[name]:
+            raise ConfigError(f"board needs {need} markers but dictionary {name} has {_DICT_SIZES[name]}")
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """Printed width and height of the squares area [m]."""
+        return self.squares_x * self.square_length, self.squares_y * self.square_length
+
+    @property
+    def n_corners(self) -> int:
+        return (self.squares_x - 1) * (self.squares_y - 1)
+
+    def cv_board(self) -> cv2.aruco.CharucoBoard:
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, f"DICT_{self.dictionary}"))
+        b = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_length, self.marker_length, d)
+        b.setLegacyPattern(self.legacy_pattern)
+        return b
+
+    def corners(self) -> np.ndarray:
+        """The inner chessboard corners in the board frame, indexed by ChArUco id; (N, 3) [m]."""
+        return self.cv_board().getChessboardCorners().astype(float)
+
+    def image(self, px_per_m: float, margin_m: float = 0.0) -> np.ndarray:
+        """The board as a grey uint8 image, exactly ``px_per_m`` pixels per metre, white margin around it."""
+        w, h = self.size
+        m = int(round(margin_m * px_per_m))
+        inner = self.cv_board().generateImage((int(round(w * px_per_m)), int(round(h * px_per_m))),
+                                              marginSize=0, borderBits=1)
+        return cv2.copyMakeBorder(inner, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def load_board(path=DEFAULT_BOARD_PATH) -> BoardConfig:
+    """Read a board definition; a missing or malformed file is one ConfigError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: board definition not found; expected a YAML with squares_x, squares_y, "
+                          f"square_length, marker_length, dictionary")
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: corrupt YAML ({getattr(e, 'problem', None) or 'syntax error'})") from e
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping of board fields")
+    fields = set(BoardConfig.__dataclass_fields__)
+    unknown = sorted(set(doc) - fields)
+    if unknown:
+        raise ConfigError(f"{path}: unknown board field(s) {', '.join(unknown)}; expected {', '.join(sorted(fields))}")
+    try:
+        return BoardConfig(**doc)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from e
+    except TypeError as e:
+        raise ConfigError(f"{path}: {e}") from e
+
+
+def write_board_image(board: BoardConfig, path, dpi: int = 300, margin_m: float = 0.01) -> str:
+    """Write a printable board at true scale (PNG with its DPI in the metadata, or PDF); returns a message."""
+    path = Path(path)
+    if dpi < 72 or dpi > 2400:
+        raise ConfigError(f"--dpi must be in 72..2400, got {dpi}")
+    px_per_m = dpi / MM_PER_INCH * 1000.0
+    img = board.image(px_per_m, margin_m)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    w_mm, h_mm = (s * 1000.0 for s in board.size)
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        # Pillow writes the pHYs chunk (pixels per metre) that printers and viewers read as the DPI.
+        from PIL import Image
+
+        Image.fromarray(img).save(path, dpi=(dpi, dpi))
+    elif suffix == ".pdf":
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(img.shape[1] / dpi, img.shape[0] / dpi), dpi=dpi)
+        ax = fig.add_axes((0, 0, 1, 1))
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        ax.set_axis_off()
+        fig.savefig(path, dpi=dpi)
+        plt.close(fig)
+    else:
+        raise ConfigError(f"--print-board {path}: expected a .png or .pdf file name")
+    return (f"wrote {path}: {board.squares_x}x{board.squares_y} squares of {board.square_length * 1000:g} mm "
+            f"(markers {board.marker_length * 1000:g} mm, DICT_{board.dictionary}), board {w_mm:g} x {h_mm:g} mm "
+            f"+ {margin_m * 1000:g} mm margin, {img.shape[1]}x{img.shape[0]} px at {dpi} DPI; print at 100% "
+            f"(no fit-to-page) and measure one square: it must be {board.square_length * 1000:g} mm")
