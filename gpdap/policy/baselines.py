@@ -1,0 +1,307 @@
+"""The scripted baselines, all through the one policy interface (``gpdap.policy.base``).
+
+* ``static``: detect once from the initial view and go for the best target grasp (the paper's
+  AnyGrasp-style baseline): it fires the grasp trigger at step 0.
+* ``scan``: a fixed sweep of wrist views around the workspace (not planned from what it sees),
+  fusing grasps on the way, then the best target grasp (GAMMA-style fused-but-not-planned).
+* ``nbv``: scripted grasp-driven next-best-view (after Breyer et al.): candidate wrist views on
+  spheres around the target ROI, kept when IK reaches them and the arm there is collision-free,
+  scored by the ROI's predicted visibility (frustum, D405 range, faces turned to the camera, rays
+  not blocked by the layout's obstacles or the observed cloud) minus travel; it moves to the best
+  one, re-plans after each detection, and grasps once the fused ROI score is good enough.
+
+None of them reads ground truth: they see the ROI estimate, the fused grasps, the observed
+cloud and the layout's obstacle boxes (the scene the operator laid out), through
+``Observation.info`` and :class:`SceneInfo`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gpdap.kinematics.ik import solve_ik
+from gpdap.kinematics.model import TCP_OFFSET
+from gpdap.policy.base import Action, Observation, SceneInfo
+
+D405_RANGE = (0.07, 0.50)  # [m] depth the mock (and a D405) returns
+
+
+def T_tcp_cam(T_flange_cam: np.ndarray, tcp_offset: float = TCP_OFFSET) -> np.ndarray:
+    T_flange_tcp = np.eye(4)
+    T_flange_tcp[2, 3] = tcp_offset
+    return np.linalg.inv(T_flange_tcp) @ np.asarray(T_flange_cam, float)
+
+
+def look_at(cam_pos, target, roll: float = 0.0) -> np.ndarray:
+    """T_base_cam with the optical axis (z) from ``cam_pos`` to ``target``, image x horizontal, turned by roll."""
+    z = np.asarray(target, float) - np.asarray(cam_pos, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.c_[x, y, z] @ Rotation.from_rotvec([0, 0, roll]).as_matrix()
+    T[:3, 3] = cam_pos
+    return T
+
+
+def delta_towards(T_cur: np.ndarray, T_goal: np.ndarray, max_t: float, max_r: float) -> tuple[Action, float, float]:
+    """A TCP delta (base frame) from T_cur towards T_goal, scaled jointly into the per-step limits."""
+    dp = T_goal[:3, 3] - T_cur[:3, 3]
+    dr = Rotation.from_matrix(T_goal[:3, :3] @ T_cur[:3, :3].T).as_rotvec()
+    ep, er = float(np.linalg.norm(dp)), float(np.linalg.norm(dr))
+    s = min(1.0, max_t / ep if ep > 0 else 1.0, max_r / er if er > 0 else 1.0)
+    return Action(dp * s, dr * s, False), ep, er
+
+
+class StaticPolicy:
+    """Grasp at once, from the initial view's detection."""
+
+    name = "static"
+
+    def reset(self, scene_info: SceneInfo) -> None:
+        self.info = scene_info
+
+    def act(self, observation: Observation) -> Action:
+        return Action.grasp_now()
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScanConfig:
+    center: tuple[float, float, float] = (0.38, 0.0, 0.02)  # [m] workspace point the sweep looks at
+    radius: float = 0.32  # [m] camera distance from it
+    elevation: float = np.deg2rad(55.0)
+    azimuths: tuple[float, ...] = tuple(np.deg2rad([0.0, 35.0, -35.0, 0.0]))  # about the base->center line
+    radii_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.8)
+    tolerance: float = 0.01  # [m] a view is reached when the TCP is this close
+
+
+class ScanPolicy:
+    """A fixed sweep of views (skipping those IK cannot reach), a detection at each, then grasp."""
+
+    name = "scan"
+
+    def __init__(self, config: ScanConfig | None = None):
+        self.config = config or ScanConfig()
+
+    def reset(self, scene_info: SceneInfo) -> None:
+        self.info = scene_info
+        c = self.config
+        T_tc = T_tcp_cam(scene_info.T_flange_cam)
+        ctr = np.asarray(c.center)
+        base_az = np.arctan2(ctr[1], ctr[0])
+        q = np.asarray(scene_info.initial_q, float)
+        self.views = []
+        for az, rs in zip(c.azimuths, c.radii_scale):
+            a = base_az + np.pi + az  # the camera sits between the robot and the centre
+            r = c.radius * rs
+            cam = ctr + r * np.array([np.cos(c.elevation) * np.cos(a), np.cos(c.elevation) * np.sin(a), np.sin(c.elevation)])
+            T_goal = look_at(cam, ctr) @ np.linalg.inv(T_tc)
+            res = solve_ik(T_goal, q, restarts=2)
+            if res.success and (scene_info_collision_free(scene_info, res.q)):
+                self.views.append(T_goal)
+                q = res.q
+        self.k = 0
+        self.last_detect_at_view = -1
+
+    def act(self, observation: Observation) -> Action:
+        spec = self.info.spec.action
+        steps_left = self.info.spec.max_steps - observation.step
+        while self.k < len(self.views):
+            act, ep, er = delta_towards(observation.T_base_tcp, self.views[self.k], spec.max_translation, spec.max_rotation)
+            if ep > self.config.tolerance or er > np.deg2rad(3):
+                if steps_left <= 1:
+                    break
+                return act
+            # at the view: stay until a detection has happened here, then go on
+            if observation.info.get("detected") and self.last_detect_at_view != self.k:
+                self.last_detect_at_view = self.k
+                self.k += 1
+                continue
+            return Action()
+        return Action.grasp_now()
+
+
+def scene_info_collision_free(scene_info: SceneInfo, q) -> bool:
+    checker = getattr(scene_info, "collision", None)
+    return True if checker is None else not checker.check(q).colliding
+
+
+@dataclass(frozen=True, kw_only=True)
+class NBVConfig:
+    radii: tuple[float, ...] = (0.22, 0.30)  # [m] camera distance from the ROI centre
+    elevations: tuple[float, ...] = tuple(np.deg2rad([40.0, 60.0, 80.0]))
+    n_azimuth: int = 12
+    travel_weight: float = 0.4  # utility lost per metre of TCP travel
+    roi_score_done: float = 0.35  # grasp when the fused ROI score reaches this ...
+    min_target_grasps: int = 3  # ... with at least this many fused grasps in the ROI
+    visibility_done: float = 0.9  # ... or when the predicted visibility at the reached view is this high
+    tolerance: float = 0.012  # [m]
+
+
+class NBVPolicy:
+    """Scripted grasp-driven next-best-view."""
+
+    name = "nbv"
+
+    def __init__(self, config: NBVConfig | None = None):
+        self.config = config or NBVConfig()
+
+    def reset(self, scene_info: SceneInfo) -> None:
+        self.info = scene_info
+        self.T_tc = T_tcp_cam(scene_info.T_flange_cam)
+        self.goal: np.ndarray | None = None
+        self.goal_vis = 0.0
+        self.visited: list[np.ndarray] = []
+        self.roi_key = None
+        self.candidates: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (T_base_tcp, cam_pos, q)
+
+    # --- candidate views ---------------------------------------------------------------------
+    def _make_candidates(self, roi, q_seed) -> None:
+        c = self.config
+        ctr = np.asarray(roi.center, float)
+        base_az = np.arctan2(ctr[1], ctr[0])
+        self.candidates = []
+        for r in c.radii:
+            for el in c.elevations:
+                for i in range(c.n_azimuth):
+                    a = base_az + np.pi + 2 * np.pi * i / c.n_azimuth
+                    cam = ctr + r * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
+                    if cam[2] < 0.05:
+                        continue
+                    T_goal = look_at(cam, ctr) @ np.linalg.inv(self.T_tc)
+                    res = solve_ik(T_goal, q_seed, restarts=0, max_iters=30)
+                    if res.success and scene_info_collision_free(self.info, res.q):
+                        self.candidates.append((T_goal, cam, res.q))
+        self.roi_key = tuple(np.round(ctr, 2))
+
+    def predicted_visibility(self, T_base_cam: np.ndarray, roi, occupancy=None) -> float:
+        """Fraction of the ROI's surface points seen from a camera pose (frustum, range, facing, rays free)."""
+        pts, normals = surface_with_normals(roi)
+        K = self.info.intrinsics
+        T_cam_base = np.linalg.inv(T_base_cam)
+        pc = pts @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+        z = pc[:, 2]
+        ok = (z > D405_RANGE[0]) & (z < D405_RANGE[1])
+        if K is not None:
+            u = K.fx * pc[:, 0] / np.maximum(z, 1e-6) + K.cx
+            v = K.fy * pc[:, 1] / np.maximum(z, 1e-6) + K.cy
+            ok &= (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
+        cam = T_base_cam[:3, 3]
+        ok &= np.einsum("ij,ij->i", normals, cam - pts) > 0
+        if ok.any():
+            ok[ok] &= ~rays_blocked(cam, pts[ok], self.info.obstacles, occupancy, roi)
+        return float(ok.mean())
+
+    def act(self, observation: Observation) -> Action:
+        c, spec = self.config, self.info.spec.action
+        info = observation.info
+        roi = info.get("roi")
+        steps_left = self.info.spec.max_steps - observation.step
+        if roi is None:  # target not located yet: fall back to a look around from a higher pose
+            return Action(np.array([0.0, 0.0, 0.01]), np.array([0.0, 0.0, 0.0]), steps_left <= 1)
+        n_target = int(info.get("roi_grasps", 0))
+        if steps_left <= 1 or (info.get("roi_score", 0.0) >= c.roi_score_done and n_target >= c.min_target_grasps):
+            return Action.grasp_now()
+        key = tuple(np.round(np.asarray(roi.center, float), 2))
+        if key != self.roi_key:
+            self._make_candidates(roi, observation.q)
+            self.goal = None
+        if self.goal is not None:
+            act, ep, er = delta_towards(observation.T_base_tcp, self.goal, spec.max_translation, spec.max_rotation)
+            if ep > c.tolerance or er > np.deg2rad(3):
+                return act
+            if not info.get("detected"):
+                return Action()  # wait for the detection at this view
+            self.visited.append(self.goal[:3, 3].copy())
+            if self.goal_vis >= c.visibility_done and n_target >= 1:
+                return Action.grasp_now()
+            self.goal = None
+        best, best_u = None, -np.inf
+        p_tcp = observation.T_base_tcp[:3, 3]
+        for T_goal, cam, _ in self.candidates:
+            if any(np.linalg.norm(T_goal[:3, 3] - v) < 0.03 for v in self.visited):
+                continue
+            vis = self.predicted_visibility(T_goal @ self.T_tc, roi, info.get("occupancy"))
+            u = vis - c.travel_weight * float(np.linalg.norm(T_goal[:3, 3] - p_tcp))
+            if u > best_u:
+                best, best_u, best_vis = T_goal, u, vis
+        if best is None:
+            return Action.grasp_now()
+        self.goal, self.goal_vis = best, best_vis
+        return delta_towards(observation.T_base_tcp, best, spec.max_translation, spec.max_rotation)[0]
+
+
+def surface_with_normals(roi, n: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) on an ROI box's top and sides, and their outward normals (M, 3)."""
+    h = 0.5 * np.asarray(roi.size, float)
+    u = np.linspace(-0.8, 0.8, n)
+    a, b = [g.ravel() for g in np.meshgrid(u, u)]
+    one = np.ones_like(a)
+    pts, nrm = [np.c_[a * h[0], b * h[1], one * h[2]]], [np.tile([0, 0, 1.0], (len(a), 1))]
+    for s in (-1.0, 1.0):
+        pts.append(np.c_[s * one * h[0], a * h[1], b * h[2]])
+        nrm.append(np.tile([s, 0, 0], (len(a), 1)))
+        pts.append(np.c_[a * h[0], s * one * h[1], b * h[2]])
+        nrm.append(np.tile([0, s, 0], (len(a), 1)))
+    cz, sz = np.cos(roi.yaw), np.sin(roi.yaw)
+    R = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1.0]])
+    return np.vstack(pts) @ R.T + np.asarray(roi.center, float), np.vstack(nrm) @ R.T
+
+
+def rays_blocked(cam: np.ndarray, pts: np.ndarray, obstacles, occupancy, roi) -> np.ndarray:
+    """(M,) bool: the segment cam -> pts[i] passes through an obstacle box or an occupied voxel."""
+    d = pts - cam  # (M, 3)
+    blocked = np.zeros(len(pts), bool)
+    for ob in obstacles or ():
+        ctr, half, yaw = np.asarray(ob["center"], float), 0.5 * np.asarray(ob["size"], float), float(ob.get("yaw", 0.0))
+        cz, sz = np.cos(yaw), np.sin(yaw)
+        R = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1.0]])
+        o, dl = (cam - ctr) @ R, d @ R  # box frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-half - o) / dl, (half - o) / dl
+        tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+        blocked |= (tmax >= np.maximum(tmin, 0.0)) & (tmin <= 0.97)
+    if occupancy is not None and len(occupancy.get("keys", ())):
+        vs, keys = occupancy["voxel"], occupancy["keys"]  # keys: sorted int64 voxel codes
+        s = np.linspace(0.05, 0.9, 24)
+        samples = cam + s[None, :, None] * d[:, None, :]  # (M, S, 3)
+        if roi is not None:
+            near_roi = roi.contains(samples.reshape(-1, 3)).reshape(samples.shape[:2])
+        else:
+            near_roi = np.zeros(samples.shape[:2], bool)
+        codes = voxel_codes(samples.reshape(-1, 3), vs).reshape(samples.shape[:2])
+        i = np.clip(np.searchsorted(keys, codes), 0, len(keys) - 1)
+        hit = (keys[i] == codes) & ~near_roi
+        blocked |= hit.sum(axis=1) >= 2
+    return blocked
+
+
+def voxel_codes(points: np.ndarray, voxel: float) -> np.ndarray:
+    """int64 codes of the voxels of base-frame points (21 bits per axis)."""
+    k = np.floor(np.asarray(points) / voxel).astype(np.int64) + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+POLICIES = {"static": StaticPolicy, "scan": ScanPolicy, "nbv": NBVPolicy}
+
+
+def make_policy(name: str):
+    """A baseline by name; a path to an exported policy is loaded by ``gpdap.policy.exported`` (issue 8)."""
+    from gpdap.errors import ConfigError, PolicyError
+
+    if name in POLICIES:
+        return POLICIES[name]()
+    from pathlib import Path
+
+    if Path(name).exists():
+        try:
+            from gpdap.policy.exported import load_policy  # issue 8
+        except ImportError:
+            raise PolicyError(f"{name}: loading exported policies is not built yet (issue 8); "
+                              f"use one of {', '.join(POLICIES)}") from None
+        return load_policy(name)
+    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)} or a path to an exported policy")

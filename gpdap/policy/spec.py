@@ -1,0 +1,111 @@
+"""The observation/action contract shared by the trial loop, the baselines and (issue 8) training.
+
+Minimal for now: the layouts as data, JSON round trip. Issue 8 extends it (visual block, scales,
+the sidecar next to exported policies) without changing the block order below.
+
+Observation vector, in order (``ObservationSpec.blocks()``):
+
+=============  ===========  =====================================================================
+block          size         content
+=============  ===========  =====================================================================
+``grasps``     K x 7        top-K fused grasps nearest the target ROI: centre relative to the TCP
+                            in the TCP frame [m] (3) + orientation in the TCP frame as a unit
+                            quaternion x, y, z, w (4); nearest first, zero-padded; no scores
+``grasp_mask`` K            1 for a real grasp row, 0 for padding
+``image``      F            wrist-image features (F = 0: none; filled by a learned encoder)
+``joints``     6            joint positions [rad]
+``gripper``    1            opening [m]
+``tcp_pose``   7            TCP position in base [m] + quaternion x, y, z, w
+``time``       1            t / T (step index over the step limit)
+=============  ===========  =====================================================================
+
+Action vector (``ActionSpec``): 3 translation [m] + 3 rotation vector [rad], both in the base frame
+(the rotation about the TCP point), then a grasp trigger (> ``grasp_threshold`` fires).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from gpdap.errors import ConfigError, PolicyError
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionSpec:
+    max_translation: float = 0.04  # [m] per policy step, the translation's norm is clipped to it
+    max_rotation: float = 0.25  # [rad] per policy step, the rotation vector's norm is clipped to it
+    huge_factor: float = 10.0  # an action beyond huge_factor x the clip is refused as a broken policy
+    grasp_threshold: float = 0.5  # the trigger entry of the vector form fires above this
+    policy_rate_hz: float = 5.0  # policy steps per second of trial time
+
+    def __post_init__(self):
+        for name in ("max_translation", "max_rotation", "policy_rate_hz"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"ActionSpec.{name} must be > 0, got {getattr(self, name)}")
+        if not self.huge_factor >= 1:
+            raise ConfigError(f"ActionSpec.huge_factor must be >= 1, got {self.huge_factor}")
+
+    @property
+    def dim(self) -> int:
+        return 7
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.policy_rate_hz  # [s] of trial time per policy step
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObservationSpec:
+    k_grasps: int = 32
+    image_features: int = 0
+
+    def __post_init__(self):
+        if self.k_grasps < 0 or self.image_features < 0:
+            raise ConfigError(f"k_grasps and image_features must be >= 0, got {self.k_grasps}, {self.image_features}")
+
+    def blocks(self) -> list[tuple[str, int]]:
+        K = self.k_grasps
+        return [("grasps", 7 * K), ("grasp_mask", K), ("image", self.image_features), ("joints", 6),
+                ("gripper", 1), ("tcp_pose", 7), ("time", 1)]
+
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, 0
+        for name, n in self.blocks():
+            out[name] = slice(i, i + n)
+            i += n
+        return out
+
+    @property
+    def dim(self) -> int:
+        return sum(n for _, n in self.blocks())
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicySpec:
+    """Everything a policy and the loop that runs it must agree on."""
+
+    observation: ObservationSpec = field(default_factory=ObservationSpec)
+    action: ActionSpec = field(default_factory=ActionSpec)
+    max_steps: int = 40  # T: policy steps before the trial ends (the grasp is forced at T)
+    detect_every: int = 2  # N: grasp detection every N policy steps (step 0 always detects)
+    camera_width: int = 424  # wrist image the policy and detector see [px]
+    camera_height: int = 240
+
+    def __post_init__(self):
+        if self.max_steps < 1 or self.detect_every < 1:
+            raise ConfigError(f"max_steps and detect_every must be >= 1, got {self.max_steps}, {self.detect_every}")
+        if (self.camera_width, self.camera_height) not in ((424, 240), (640, 480), (848, 480)):
+            raise ConfigError(f"camera resolution must be one of 424x240, 640x480, 848x480, got "
+                              f"{self.camera_width}x{self.camera_height}")
+
+    def to_dict(self) -> dict:
+        return {"format": "gpdap-policy-spec/1", **asdict(self),
+                "observation_layout": self.observation.blocks(), "observation_dim": self.observation.dim}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicySpec":
+        try:
+            return cls(observation=ObservationSpec(**d["observation"]), action=ActionSpec(**d["action"]),
+                       max_steps=int(d["max_steps"]), detect_every=int(d["detect_every"]),
+                       camera_width=int(d["camera_width"]), camera_height=int(d["camera_height"]))
+        except (KeyError, TypeError) as e:
+            raise PolicyError(f"policy spec is missing or has a bad field: {e}") from None
