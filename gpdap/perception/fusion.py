@@ -1,0 +1,287 @@
+"""Voxel grasp fusion (paper section III-B, eq. 1-2) and the ROI grasp score (eq. 5).
+
+Rules, exactly as implemented (and checked against a plain loop in ``tests/test_fusion_*.py``):
+
+- a grasp falls in the voxel ``floor(t / voxel_size)`` of its centre t (base frame);
+- an empty voxel takes the grasp as its average;
+- otherwise θ is the rotation angle between the voxel's average and the new grasp, after turning
+  the new grasp 180° about its approach axis when that is closer (a parallel gripper is
+  symmetric); if θ > ``max_angle`` the new grasp is discarded;
+- else, with s_i the voxel's accumulated score and s_j the new score: position
+  ``(s_i p_i + s_j p_j) / (s_i + s_j)`` (eq. 1), orientation SLERP from q_i towards q_j by
+  ``s_j / (s_i + s_j)`` along the shorter arc (eq. 2); accumulated score ``s_i + s_j``, count + 1.
+  The position is therefore the exact score-weighted mean of every grasp the voxel fused;
+- within one :meth:`GraspFusion.add`, grasps are processed in descending score order (stable);
+- grasps with a non-positive or non-finite score carry no weight and are ignored.
+
+The fused GraspGroup's score column is the voxel's mean score (accumulated / count); width,
+height and depth are score-weighted means; ``object_id`` is that of the voxel's first grasp.
+
+Vectorised: voxels are independent, so each pass fuses at most one new grasp into every voxel
+(grasps ranked by score within their voxel) and the passes run in rank order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpdap.errors import ConfigError
+from gpdap.perception.grasps import GRASP_COLUMNS, GraspGroup
+
+_KEY_BITS = 21
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+
+
+# --- quaternions (w, x, y, z) ----------------------------------------------------------------------
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (w, x, y, z), Shepperd's method."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.ascontiguousarray(
+        np.asarray(R, dtype=np.float64).reshape(-1, 9).T)
+    n = m00.shape[0]
+    # the four candidate solutions, each scaled by 4 * (its largest component)
+    cand = np.empty((4, 4, n))
+    a, b, c, d = m21 - m12, m02 - m20, m10 - m01, m01 + m10
+    e, f = m02 + m20, m12 + m21
+    cand[0] = 1.0 + m00 + m11 + m22, a, b, c
+    cand[1] = a, 1.0 + m00 - m11 - m22, d, e
+    cand[2] = b, d, 1.0 - m00 + m11 - m22, f
+    cand[3] = c, e, f, 1.0 - m00 - m11 + m22
+    big = np.maximum(np.maximum(m00, m11), m22)
+    case = np.where(m00 + m11 + m22 >= big, 0, np.where(m00 == big, 1, np.where(m11 == big, 2, 3)))
+    q = cand[case, :, np.arange(n)]  # (N, 4)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions (w, x, y, z) -> (N, 3, 3) rotation matrices."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=1).reshape(-1, 3, 3)
+
+
+def flip_about_approach(q: np.ndarray) -> np.ndarray:
+    """q ⊗ (0, 1, 0, 0): the grasp turned 180° about its own approach (x) axis. (N, 4) -> (N, 4)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.stack([-x, w, z, -y], axis=-1)
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Eq. 2: SLERP from q0 towards q1 by fraction f along the shorter arc. (N, 4), (N, 4), (N,)."""
+    q0 = np.asarray(q0, dtype=np.float64).reshape(-1, 4)
+    q1 = np.asarray(q1, dtype=np.float64).reshape(-1, 4)
+    f = np.broadcast_to(np.asarray(f, dtype=np.float64), (q0.shape[0],))
+    d = np.sum(q0 * q1, axis=1)
+    q1 = np.where(d[:, None] < 0.0, -q1, q1)  # shorter arc
+    d = np.abs(d)
+    half = np.arccos(np.clip(d, -1.0, 1.0))  # the θ of eq. 2 (half the rotation angle)
+    sin_half = np.sin(half)
+    small = sin_half < 1e-9
+    safe = np.where(small, 1.0, sin_half)
+    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
+    w1 = np.where(small, f, np.sin(f * half) / safe)
+    out = w0[:, None] * q0 + w1[:, None] * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def voxel_keys(translations: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(N, 3) [m] -> (N,) int64 keys of ``floor(t / voxel_size)``."""
+    ijk = np.floor(np.asarray(translations, dtype=np.float64) / voxel_size).astype(np.int64)
+    if ijk.size and np.abs(ijk).max() >= _KEY_OFFSET:
+        raise ConfigError(f"grasp centres must lie within {_KEY_OFFSET * voxel_size:.0f} m of the origin")
+    u = ijk + _KEY_OFFSET
+    return (u[:, 0] << (2 * _KEY_BITS)) | (u[:, 1] << _KEY_BITS) | u[:, 2]
+
+
+class GraspFusion:
+    """The running set of fused grasps, one average per occupied voxel (base frame)."""
+
+    def __init__(self, voxel_size: float = 0.01, max_angle: float = np.deg2rad(30.0)):
+        if not voxel_size > 0:
+            raise ConfigError(f"voxel_size must be > 0 [m], got {voxel_size}")
+        if not 0 <= max_angle <= np.pi:
+            raise ConfigError(f"max_angle must be in [0, pi] [rad], got {max_angle}")
+        self.voxel_size = float(voxel_size)
+        self.max_angle = float(max_angle)
+        self.reset()
+
+    def reset(self) -> None:
+        self._n = 0
+        self._skeys = np.zeros(0, dtype=np.int64)  # occupied voxels' keys, sorted
+        self._sorted = np.zeros(0, dtype=np.int64)  # voxel index of each sorted key
+        self._pos = np.zeros((0, 3))  # (M, 3) [m]
+        self._quat = np.zeros((0, 4))  # (M, 4) w x y z
+        self._acc = np.zeros(0)  # (M,) accumulated score
+        self._count = np.zeros(0, dtype=np.int64)
+        self._wsum = np.zeros((0, 3))  # (M, 3) score-weighted sums of width, height, depth
+        self._obj = np.zeros(0)
+        self.n_discarded = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _grow(self, k: int) -> None:
+        need = self._n + k
+        if need <= self._pos.shape[0]:
+            return
+        cap = max(need, 2 * self._pos.shape[0], 256)
+        for name in ("_pos", "_quat", "_acc", "_count", "_wsum", "_obj"):
+            old = getattr(self, name)
+            new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
+            new[: self._n] = old[: self._n]
+            setattr(self, name, new)
+
+    def add(self, grasps: GraspGroup) -> None:
+        """Fuse grasps given in the base frame."""
+        g = grasps.array if isinstance(grasps, GraspGroup) else GraspGroup(grasps).array
+        ok = np.isfinite(g).all(axis=1) & (g[:, 0] > 0)
+        if not ok.all():
+            g = g[ok]
+        n = g.shape[0]
+        if n == 0:
+            return
+        g = g[np.argsort(-g[:, 0], kind="stable")]  # descending score, ties in input order
+        s, t, whd = g[:, 0], g[:, 13:16], g[:, 1:4]
+        q = matrix_to_quat(g[:, 4:13])
+        keys = voxel_keys(t, self.voxel_size)
+        ukeys, inv = np.unique(keys, return_inverse=True)
+        idx = np.arange(n)
+        by_group = np.argsort(inv * n + idx)  # grouped by voxel, score order kept within
+        sizes = np.bincount(inv)
+        rank = np.empty(n, dtype=np.int64)  # position of each grasp within its voxel's batch
+        rank[by_group] = idx - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        # voxel index of each unique key; unseen keys become new voxels
+        M = self._n
+        at = np.searchsorted(self._skeys, ukeys)
+        found = np.zeros(len(ukeys), dtype=bool)
+        if M:
+            atc = np.minimum(at, M - 1)
+            found = self._skeys[atc] == ukeys
+            uvox = np.where(found, self._sorted[atc], -1)
+        else:
+            uvox = np.full(len(ukeys), -1)
+        fresh = np.flatnonzero(~found)
+        self._grow(fresh.size)
+        uvox[fresh] = M + np.arange(fresh.size)
+        vox = uvox[inv]  # (n,) voxel of each grasp
+        init = (rank == 0) & ~found[inv]  # an empty voxel takes its best grasp
+        gi = np.flatnonzero(init)
+        vi = vox[gi]
+        self._pos[vi] = t[gi]
+        self._quat[vi] = q[gi]
+        self._acc[vi] = s[gi]
+        self._count[vi] = 1
+        self._wsum[vi] = s[gi, None] * whd[gi]
+        self._obj[vi] = g[gi, 16]
+        self._n = M + fresh.size
+        if fresh.size:
+            self._skeys = np.insert(self._skeys, at[fresh], ukeys[fresh])
+            self._sorted = np.insert(self._sorted, at[fresh], uvox[fresh])
+        # the rest, one rank at a time: within a pass every grasp has its own voxel
+        rest = np.flatnonzero(~init)
+        if rest.size:
+            rest = rest[np.argsort(rank[rest] * n + rest)]
+            rr = rank[rest]
+            bounds = np.searchsorted(rr, np.arange(rr[-1] + 2))
+            for r in range(len(bounds) - 1):
+                if bounds[r + 1] > bounds[r]:
+                    self._fuse(rest[bounds[r]:bounds[r + 1]], vox, s, t, q, whd)
+
+    def _fuse(self, gi, vox, s, t, q, whd) -> None:
+        vi = vox[gi]
+        qi, qj = self._quat[vi], q[gi]
+        qf = flip_about_approach(qj)
+        d, df = np.sum(qi * qj, axis=1), np.sum(qi * qf, axis=1)
+        use_f = np.abs(df) > np.abs(d)
+        qj = np.where(use_f[:, None], qf, qj)
+        d = np.abs(np.where(use_f, df, d))
+        theta = 2.0 * np.arccos(np.clip(d, 0.0, 1.0))  # rotation angle [rad]
+        ok = theta <= self.max_angle
+        self.n_discarded += int(np.count_nonzero(~ok))
+        gi, vi, qi, qj = gi[ok], vi[ok], qi[ok], qj[ok]
+        if gi.size == 0:
+            return
+        si, sj = self._acc[vi], s[gi]
+        tot = si + sj
+        self._pos[vi] = (si[:, None] * self._pos[vi] + sj[:, None] * t[gi]) / tot[:, None]  # eq. 1
+        self._quat[vi] = slerp(qi, qj, sj / tot)  # eq. 2
+        self._acc[vi] = tot
+        self._count[vi] += 1
+        self._wsum[vi] += sj[:, None] * whd[gi]
+
+    # --- results --------------------------------------------------------------------------------
+    @property
+    def accumulated_scores(self) -> np.ndarray:  # (M,)
+        return self._acc[: self._n].copy()
+
+    @property
+    def counts(self) -> np.ndarray:  # (M,)
+        return self._count[: self._n].copy()
+
+    @property
+    def positions(self) -> np.ndarray:  # (M, 3) [m]
+        return self._pos[: self._n].copy()
+
+    @property
+    def grasps(self) -> GraspGroup:
+        """One fused grasp per occupied voxel, in the order the voxels were first filled."""
+        n = self._n
+        a = np.empty((n, GRASP_COLUMNS))
+        acc = self._acc[:n]
+        a[:, 0] = acc / self._count[:n]
+        a[:, 1:4] = self._wsum[:n] / acc[:, None]
+        a[:, 4:13] = quat_to_matrix(self._quat[:n]).reshape(n, 9)
+        a[:, 13:16] = self._pos[:n]
+        a[:, 16] = self._obj[:n]
+        return GraspGroup(a)
+
+
+@dataclass(frozen=True)
+class ROI:
+    """A target's region of interest in the base frame: an oriented box, centre [m], full size [m],
+    yaw [rad] about base z. An axis-aligned box is yaw = 0 (see :meth:`from_bounds`)."""
+
+    center: tuple[float, float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        if len(self.center) != 3 or len(self.size) != 3:
+            raise ConfigError("ROI center and size need three values each [m]")
+        if min(self.size) < 0:
+            raise ConfigError(f"ROI size must be >= 0 [m], got {self.size}")
+
+    @classmethod
+    def from_bounds(cls, lower, upper) -> "ROI":
+        lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+        return cls(tuple((lo + hi) / 2), tuple(np.abs(hi - lo)), 0.0)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) [m] base-frame points -> (N,) bool, inside or on the box."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(self.center)
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        local = np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]], axis=1)
+        return np.all(np.abs(local) <= np.asarray(self.size) / 2 + 1e-12, axis=1)
+
+
+def roi_score(fused: GraspFusion | GraspGroup, roi: ROI) -> float:
+    """Eq. 5: score inside the ROI over the score of all fused grasps, in [0, 1].
+
+    S_total is read as the sum over *all* fused grasps (inside and outside the ROI), which is what
+    makes eq. 5 a ratio. With a :class:`GraspFusion` the weights are the voxels' accumulated scores
+    and positions their fused centres; with a GraspGroup, its score column. 0 when there are none.
+    """
+    if isinstance(fused, GraspFusion):
+        w, p = fused.accumulated_scores, fused.positions
+    else:
+        w, p = fused.scores, fused.translations
+    w = np.where(np.isfinite(w) & (w > 0), w, 0.0)
+    total = float(w.sum())
+    if total <= 0.0:
+        return 0.0
+    return float(np.clip(w[roi.contains(p)].sum() / total, 0.0, 1.0))
