@@ -1,0 +1,136 @@
+"""The mock D405: renders the MuJoCo world from the wrist camera through ``gpdap.drivers.camera.Camera``.
+
+Geometry (documented so the real and mock intrinsics can be compared):
+
+* The colour stream has square pixels and the principal point at the image centre
+  (OpenCV convention, pixel centres at integers: ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``),
+  no distortion.
+* 848x480: horizontal FOV 87 deg (the D405's colour HFOV), so ``fx = fy = 424 / tan(43.5 deg)
+  = 446.8 px`` (vertical FOV 56.5 deg). 640x480 is the same sensor scale cropped at the sides
+  (``fx = 446.8``, HFOV 71.2 deg); 424x240 is 848x480 binned 2x2 (``fx = 223.4``).
+
+Depth model (:class:`DepthNoise`): the rendered depth (metres along the optical axis, aligned
+to colour) gets Gaussian noise with ``sigma(z) = sigma_coeff * z**2`` (stereo error grows with
+distance squared: ``subpixel / (f * baseline)`` = 0.08 px / (446.8 px * 0.018 m) ~ 0.01 / m,
+i.e. 0.4 mm at 20 cm, 2.5 mm at 50 cm), then is quantised to the device depth scale
+(0.1 mm) and set invalid (0) below ``min_range`` (7 cm) and beyond ``max_range`` (50 cm) and
+where nothing was drawn. Colour gets Gaussian pixel noise of ``rgb_sigma`` grey levels. The RNG
+is ``numpy.random.default_rng(seed)``, so a seed repeats a run exactly.
+
+Timestamps are the world's simulated time [s] (the mock runs on a simulated clock), so
+``read_latest(max_age)`` never refuses a frame: each read renders the world's current state.
+
+:meth:`MockD405.render_segmentation` gives per-pixel geom ids for ``sim_mock.metrics`` only; the
+policy must never read it (it is not part of the frame).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpdap.drivers.camera import Camera, Intrinsics, RGBDFrame
+from gpdap.errors import ConfigError, DriverOperationError
+
+D405_HFOV_DEG = 87.0  # colour stream, 848x480
+_F848 = 424.0 / np.tan(np.deg2rad(D405_HFOV_DEG / 2))  # [px]
+# resolution -> focal length [px] (see the module docstring)
+RESOLUTIONS: dict[tuple[int, int], float] = {(848, 480): _F848, (640, 480): _F848, (424, 240): _F848 / 2}
+
+
+def d405_intrinsics(resolution=(848, 480)) -> Intrinsics:
+    """The mock D405's colour intrinsics for ``resolution`` = (width, height)."""
+    key = tuple(int(v) for v in resolution)
+    if key not in RESOLUTIONS:
+        raise ConfigError(f"unsupported D405 resolution {key}: expected one of "
+                          + ", ".join(f"{w}x{h}" for w, h in RESOLUTIONS))
+    f = RESOLUTIONS[key]
+    w, h = key
+    return Intrinsics(fx=f, fy=f, cx=(w - 1) / 2, cy=(h - 1) / 2, width=w, height=h)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthNoise:
+    """The mock's sensor model (see the module docstring)."""
+
+    sigma_coeff: float = 0.01  # [1/m]: sigma(z) = sigma_coeff * z^2
+    min_range: float = 0.07  # [m] closer is invalid (0)
+    max_range: float = 0.50  # [m] farther is invalid (0)
+    depth_scale: float = 1e-4  # [m] quantisation step (the D405 default depth unit)
+    rgb_sigma: float = 2.0  # [grey levels]
+
+    def __post_init__(self):
+        if not (0 <= self.min_range < self.max_range):
+            raise ConfigError(f"depth range must satisfy 0 <= min_range < max_range, got {self.min_range}, {self.max_range}")
+        if self.sigma_coeff < 0 or self.rgb_sigma < 0 or self.depth_scale <= 0:
+            raise ConfigError("sigma_coeff and rgb_sigma must be >= 0 and depth_scale > 0")
+
+
+class MockD405(Camera):
+    """Wrist D405 of a :class:`sim_mock.world.World`: ``read()`` renders RGB-D at ``resolution``."""
+
+    def __init__(self, world, resolution=(848, 480), seed: int = 0, noise: bool = True,
+                 model: DepthNoise | None = None):
+        self.world = world
+        self._intr = d405_intrinsics(resolution)
+        self.noise = bool(noise)
+        self.sensor = model or DepthNoise()
+        self._rng = np.random.default_rng(seed)
+        self._connected = False
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def connect(self) -> None:
+        self.world._view(self._intr.width, self._intr.height)  # create the GL context up front
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return self._intr
+
+    # --- frames ------------------------------------------------------------------------------
+    def read(self, timeout: float = 1.0) -> RGBDFrame:
+        """Render the world's current state (timestamp = simulated time)."""
+        if not self._connected:
+            raise DriverOperationError("mock D405 is not connected: call connect() first")
+        rgb, depth = self.world.render(self._intr, depth=True)
+        if self.noise:
+            rgb, depth = self._apply_noise(rgb, depth)
+        else:
+            depth = self._apply_range(depth)
+        return RGBDFrame(color=rgb, depth=depth, intrinsics=self._intr, timestamp=self.world.time,
+                         extra={"backend": "mock"})
+
+    def read_latest(self, max_age: float = 0.1) -> RGBDFrame:
+        """Same as :meth:`read`: a mock frame is rendered on demand, so it is never stale."""
+        return self.read()
+
+    def render_segmentation(self, only=None) -> np.ndarray:
+        """Per-pixel geom ids (H, W) int32, -1 = background. FOR METRICS ONLY, never the policy."""
+        return self.world.render(self._intr, segmentation=True, only=only)
+
+    # --- sensor model ------------------------------------------------------------------------
+    def _apply_range(self, depth: np.ndarray) -> np.ndarray:
+        s = self.sensor
+        out = np.round(depth / s.depth_scale) * s.depth_scale
+        out[(depth < s.min_range) | (depth > s.max_range)] = 0.0
+        return out.astype(np.float32)
+
+    def _apply_noise(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self.sensor
+        valid = depth > 0  # (H, W)
+        z = depth.astype(np.float64)
+        z = z + self._rng.standard_normal(z.shape) * (s.sigma_coeff * z * z)
+        z[~valid] = 0.0
+        out = self._apply_range(z)
+        out[~valid] = 0.0
+        if s.rgb_sigma > 0:
+            noisy = rgb.astype(np.float32) + self._rng.standard_normal(rgb.shape, dtype=np.float32) * s.rgb_sigma
+            rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return rgb, out
