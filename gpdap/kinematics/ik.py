@@ -5,9 +5,10 @@ moved back d6 along the flange z axis) fixes J1..J3 and the wrist orientation fi
 Z-Y-Z Euler angles. :func:`solve_ik` tries, in order:
 
 1. the closed-form candidates (up to 8) that lie inside the joint limits, nearest to the seed
-   first, each polished by a few damped-least-squares (DLS) iterations;
+   first, each checked by FK and, if not exact, polished by a few damped-least-squares (DLS)
+   iterations;
 2. DLS from the seed, then from random in-limit restarts (for poses the closed form misses,
-   e.g. at a limit, and to find the closest approach to an unreachable pose).
+   e.g. at a joint limit, and for the closest approach to an unreachable pose).
 
 Every returned ``q`` is inside ``JOINT_LIMITS``. ``success`` means position error < 0.1 mm and
 rotation error < 0.1 deg; otherwise the best (smallest-error) in-limit ``q`` comes back with
@@ -15,6 +16,7 @@ rotation error < 0.1 deg; otherwise the best (smallest-error) in-limit ``q`` com
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,8 +35,8 @@ from gpdap.kinematics.model import (
 
 POS_TOL = 1e-4  # [m] success threshold on the position error
 ROT_TOL = np.deg2rad(0.1)  # [rad] success threshold on the rotation error
-_TWO_PI = 2.0 * np.pi
-_LOCAL = pin.ReferenceFrame.LOCAL
+_TWO_PI = 2.0 * math.pi
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class KinematicsError(GpdapError):
@@ -55,77 +57,70 @@ class IKResult:
 # ----------------------------------------------------------------------------------------------
 # closed form (spherical wrist)
 # ----------------------------------------------------------------------------------------------
-_A2, _A3, _D1, _D4, _D6 = DH_A[2], DH_A[3], DH_D[0], DH_D[3], DH_D[5]
-_L34 = np.hypot(_A3, _D4)
-_PHI34 = np.arctan2(_D4, _A3)
+_A2, _A3, _D1, _D4, _D6 = (float(v) for v in (DH_A[2], DH_A[3], DH_D[0], DH_D[3], DH_D[5]))
+_L34 = math.hypot(_A3, _D4)
+_PHI34 = math.atan2(_D4, _A3)
+_LO, _HI = JOINT_LOWER.tolist(), JOINT_UPPER.tolist()
 
 
 def _wrap_into_limits(v: float, j: int) -> float | None:
-    """``v`` or ``v -/+ 2 pi`` inside joint j's range, or None."""
+    """``v`` (any angle) moved by a multiple of 2 pi into joint j's range, or None."""
+    v = math.atan2(math.sin(v), math.cos(v))
+    lo, hi = _LO[j], _HI[j]
     for c in (v, v - _TWO_PI, v + _TWO_PI):
-        if JOINT_LOWER[j] - 1e-9 <= c <= JOINT_UPPER[j] + 1e-9:
-            return min(max(c, JOINT_LOWER[j]), JOINT_UPPER[j])
+        if lo - 1e-9 <= c <= hi + 1e-9:
+            return min(max(c, lo), hi)
     return None
 
 
 def analytic_candidates(T_base_flange: np.ndarray, pm: PiperModel, q_hint: np.ndarray) -> list[np.ndarray]:
-    """All closed-form in-limit joint vectors for a flange pose (possibly empty)."""
-    off = np.asarray(pm.theta_offset)
-    R = T_base_flange[:3, :3]
-    pw = T_base_flange[:3, 3] - _D6 * R[:, 2]  # wrist centre in base [m]
-    rxy = np.hypot(pw[0], pw[1])
-    Y = _D1 - pw[2]
+    """All closed-form in-limit joint vectors for a flange pose (possibly empty); plain-float maths."""
+    off1, off2 = float(pm.theta_offset[1]), float(pm.theta_offset[2])
+    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = T_base_flange[:3].tolist()
+    wx, wy, wz = px - _D6 * r02, py - _D6 * r12, pz - _D6 * r22  # wrist centre in base [m]
+    rxy = math.hypot(wx, wy)
+    Y = _D1 - wz
     K = (rxy * rxy + Y * Y - _A2 * _A2 - _L34 * _L34) / (2.0 * _A2)
     if abs(K) > _L34 * (1.0 + 1e-12):
         return []
-    acos = np.arccos(np.clip(K / _L34, -1.0, 1.0))
-    q1a = np.arctan2(pw[1], pw[0]) if rxy > 1e-9 else q_hint[0]
+    acos = math.acos(max(-1.0, min(1.0, K / _L34)))
+    q1a = math.atan2(wy, wx) if rxy > 1e-9 else float(q_hint[0])
+    cols = ((r00, r10, r20), (r01, r11, r21), (r02, r12, r22))  # R06 columns
     out = []
-    for q1, X in ((q1a, rxy), (q1a + np.pi, -rxy)):
-        q1 = _wrap_into_limits(np.arctan2(np.sin(q1), np.cos(q1)), 0)
+    for q1r, X in ((q1a, rxy), (q1a + math.pi, -rxy)):
+        q1 = _wrap_into_limits(q1r, 0)
         if q1 is None:
             continue
+        c1, s1 = math.cos(q1), math.sin(q1)
         for th3 in (_PHI34 + acos, _PHI34 - acos):
-            x = _A2 + _A3 * np.cos(th3) + _D4 * np.sin(th3)
-            y = _A3 * np.sin(th3) - _D4 * np.cos(th3)
-            th2 = np.arctan2(Y, X) - np.arctan2(y, x)
-            q2 = _wrap_into_limits(np.arctan2(np.sin(th2 - off[1]), np.cos(th2 - off[1])), 1)
-            q3 = _wrap_into_limits(np.arctan2(np.sin(th3 - off[2]), np.cos(th3 - off[2])), 2)
+            c3, s3 = math.cos(th3), math.sin(th3)
+            x, y = _A2 + _A3 * c3 + _D4 * s3, _A3 * s3 - _D4 * c3
+            th2 = math.atan2(Y, X) - math.atan2(y, x)
+            q2, q3 = _wrap_into_limits(th2 - off1, 1), _wrap_into_limits(th3 - off2, 2)
             if q2 is None or q3 is None:
                 continue
-            out.extend(_wrist(R, q1, q2, q3, pm, q_hint))
+            # R03 = Rz(q1) Rx(-90) Rz(th2 + th3); its columns a, b, c
+            c23, s23 = math.cos(th2 + th3), math.sin(th2 + th3)
+            a = (c1 * c23, s1 * c23, -s23)
+            b = (-c1 * s23, -s1 * s23, -c23)
+            c = (-s1, c1, 0.0)
+            # R36 = Rx(90) ZYZ(q4, q5, q6), so M = Rx(90)^T R03^T R06 = ZYZ(q4, q5, q6)
+            dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+            m02, m12, m22 = dot(a, cols[2]), dot(c, cols[2]), -dot(b, cols[2])
+            m20, m21 = -dot(b, cols[0]), -dot(b, cols[1])
+            s5 = math.hypot(m02, m12)
+            if s5 < 1e-9:  # wrist singular (q5 = 0): only q4 + q6 is defined; keep q4 from the hint
+                q46 = math.atan2(dot(c, cols[0]), dot(a, cols[0]))
+                q4h = float(q_hint[3])
+                sols = [(q4h, 0.0, q46 - q4h)]
+            else:
+                sols = [(math.atan2(g * m12, g * m02), math.atan2(g * s5, m22), math.atan2(g * m21, -g * m20))
+                        for g in (1.0, -1.0)]
+            for q4, q5, q6 in sols:
+                w4, w5, w6 = _wrap_into_limits(q4, 3), _wrap_into_limits(q5, 4), _wrap_into_limits(q6, 5)
+                if w4 is not None and w5 is not None and w6 is not None:
+                    out.append(np.array([q1, q2, q3, w4, w5, w6]))
     return out
-
-
-def _wrist(R06: np.ndarray, q1: float, q2: float, q3: float, pm: PiperModel, q_hint) -> list[np.ndarray]:
-    d = _data(pm)
-    q = np.array([q1, q2, q3, 0.0, 0.0, 0.0])
-    pin.forwardKinematics(pm.model, d, q)
-    R03 = d.oMi[3].rotation
-    # R36 = Rx(90) Rz(q4) Rx(-90) Rz(q5) Rx(90) Rz(q6) = Rx(90) * ZYZ(q4, q5, q6)
-    M = _RX90T @ R03.T @ R06
-    c5 = np.clip(M[2, 2], -1.0, 1.0)
-    s5 = np.hypot(M[0, 2], M[1, 2])
-    sols = []
-    if s5 < 1e-9:  # wrist singular: only q4 + q6 (c5 = 1) is defined; keep q4 from the hint
-        q4 = q_hint[3]
-        q46 = np.arctan2(M[1, 0], M[0, 0])
-        sols.append((q4, 0.0 if c5 > 0 else np.pi, q46 - q4 if c5 > 0 else q4 - q46))
-    else:
-        for sgn in (1.0, -1.0):
-            q5 = np.arctan2(sgn * s5, c5)
-            q4 = np.arctan2(sgn * M[1, 2], sgn * M[0, 2])
-            q6 = np.arctan2(sgn * M[2, 1], -sgn * M[2, 0])
-            sols.append((q4, q5, q6))
-    out = []
-    for q4, q5, q6 in sols:
-        w = [_wrap_into_limits(np.arctan2(np.sin(v), np.cos(v)), j) for v, j in ((q4, 3), (q5, 4), (q6, 5))]
-        if None not in w:
-            out.append(np.array([q1, q2, q3, *w]))
-    return out
-
-
-_RX90T = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # Rx(90 deg)^T
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,12 +130,17 @@ def _dls(pm: PiperModel, fid: int, oMdes: pin.SE3, q: np.ndarray, max_iters: int
     """Projected DLS from ``q``; returns (q, pos_err, rot_err, iterations)."""
     model, d = pm.model, _data(pm)
     lam = damping * np.eye(6)
+    R_des, p_des = oMdes.rotation, oMdes.translation
+    err = np.empty(6)
     it = 0
     while True:
-        J = pin.computeFrameJacobian(model, d, q, fid, _LOCAL)  # also updates d.oMf (FK)
-        iMd = d.oMf[fid].actInv(oMdes)
-        err = pin.log6(iMd).vector  # (6,) local twist to the target: v then w
-        pe, re = np.linalg.norm(iMd.translation), np.linalg.norm(err[3:])
+        J = pin.computeFrameJacobian(model, d, q, fid, _LWA)  # (6, 6); also updates d.oMf (FK)
+        oMf = d.oMf[fid]
+        R = oMf.rotation
+        w = pin.log3(R.T @ R_des)  # (3,) rotation error in the frame, [rad]
+        err[:3] = p_des - oMf.translation  # [m], base axes
+        err[3:] = R @ w  # [rad], base axes
+        pe, re = np.linalg.norm(err[:3]), np.linalg.norm(w)
         if (pe < 0.2 * POS_TOL and re < 0.2 * ROT_TOL) or it >= max_iters:
             return q, pe, re, it
         dq = J.T @ np.linalg.solve(J @ J.T + lam, err)
@@ -203,11 +203,21 @@ def solve_ik(
             best = (score, q, pe, re)
         return pe < POS_TOL and re < ROT_TOL
 
+    # 1. closed form, nearest to the seed first; each checked by FK (polished by DLS if needed)
     cands = analytic_candidates(T_flange, pm, q_seed)
-    cands.sort(key=lambda c: float(np.sum((c - q_seed) ** 2)))
-    ok = any(attempt(c, 5) for c in cands)
+    cands.sort(key=lambda c: float(np.dot(c - q_seed, c - q_seed)))
+    ok = False
+    for c in cands:
+        pe, re = _pose_error(pm, fid, oMdes, c)
+        if pe < 0.5 * POS_TOL and re < 0.5 * ROT_TOL:
+            best, ok = (pe + 0.1 * re, c, pe, re), True
+            break
+        if attempt(c, 5):
+            ok = True
+            break
+    # 2. DLS from the seed (or the best point so far), then random restarts
     if not ok:
-        ok = attempt(q_seed, max_iters)
+        ok = attempt(q_seed if best[1] is q_seed else best[1], max_iters)
     rng = np.random.default_rng(seed)
     for _ in range(0 if ok else restarts):
         if attempt(rng.uniform(JOINT_LOWER, JOINT_UPPER), max_iters):
