@@ -69,13 +69,16 @@ class BoardConfig:
         """The inner chessboard corners in the board frame, indexed by ChArUco id; (N, 3) [m]."""
         return self.cv_board().getChessboardCorners().astype(float)
 
-    def image(self, px_per_m: float, margin_m: float = 0.0) -> np.ndarray:
-        """The board as a grey uint8 image, exactly ``px_per_m`` pixels per metre, white margin around it."""
-        w, h = self.size
+    def raster(self, px_per_m: float, margin_m: float = 0.0) -> tuple[np.ndarray, float, int]:
+        """The board as a grey uint8 image with a white margin: (image, exact px per metre, margin px).
+
+        Squares get a whole number of pixels, so the exact scale differs from ``px_per_m`` by
+        less than half a pixel per square."""
+        pps = max(int(round(self.square_length * px_per_m)), 8)  # px per square
         m = int(round(margin_m * px_per_m))
-        inner = self.cv_board().generateImage((int(round(w * px_per_m)), int(round(h * px_per_m))),
-                                              marginSize=0, borderBits=1)
-        return cv2.copyMakeBorder(inner, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+        inner = self.cv_board().generateImage((self.squares_x * pps, self.squares_y * pps), marginSize=0,
+                                              borderBits=1)
+        return cv2.copyMakeBorder(inner, m, m, m, m, cv2.BORDER_CONSTANT, value=255), pps / self.square_length, m
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -110,8 +113,7 @@ def write_board_image(board: BoardConfig, path, dpi: int = 300, margin_m: float 
     path = Path(path)
     if dpi < 72 or dpi > 2400:
         raise ConfigError(f"--dpi must be in 72..2400, got {dpi}")
-    px_per_m = dpi / MM_PER_INCH * 1000.0
-    img = board.image(px_per_m, margin_m)
+    img, _, _ = board.raster(dpi / MM_PER_INCH * 1000.0, margin_m)
     path.parent.mkdir(parents=True, exist_ok=True)
     w_mm, h_mm = (s * 1000.0 for s in board.size)
     suffix = path.suffix.lower()

@@ -36,8 +36,8 @@ def render_view(board: BoardConfig, intrinsics: Intrinsics, T_cam_board: np.ndar
     # Board-image pixels per metre: about as fine as the nearest camera pixels, at least 2000.
     depth = max(float(T_cam_board[2, 3]) - 0.15, 0.05)
     ppm = max(2000.0, 1.5 * K[0, 0] / depth)
-    tex = board.image(ppm, margin_m)
-    m = margin_m
+    tex, ppm, m_px = board.raster(ppm, margin_m)
+    m = m_px / ppm  # [m]
     S = np.array([[1 / ppm, 0, 0.5 / ppm - m], [0, 1 / ppm, 0.5 / ppm - m], [0, 0, 1]])  # tex px -> board m
     P = K @ np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]])
     Hm = P @ S
