@@ -126,13 +126,33 @@ class SafetyGate:
         if Q.ndim != 2 or Q.shape[1] != 6:
             raise SafetyError(f"a trajectory is an (N, 6) array of joint vectors, got shape {Q.shape}", check="shape")
         prev = self._vector(q_start, "trajectory start")
-        for i in range(Q.shape[0]):
+        if Q.shape[0] and self._trajectory_ok(Q, prev):
+            return Q
+        for i in range(Q.shape[0]):  # something fails: find and name the first bad sample
             try:
                 self.check(Q[i], prev)
             except SafetyError as e:
                 raise SafetyError(f"trajectory sample {i}: {e}", check=e.check, joint=e.joint) from None
             prev = Q[i]
         return Q
+
+    def _trajectory_ok(self, Q: np.ndarray, q_start: np.ndarray) -> bool:
+        """The vectorised form of :meth:`check` over all samples (True = every sample passes)."""
+        if not np.all(np.isfinite(Q)):
+            return False
+        P = np.vstack([q_start[None], Q[:-1]])  # (N, 6) the previous command of each sample
+        if np.any((Q < JOINT_LOWER) | (Q > JOINT_UPPER)) or np.any(np.abs(Q - P) > self._step):
+            return False
+        low, high = Q < self._lo_soft, Q > self._hi_soft
+        if np.any(low & (Q < P)) or np.any(high & (Q > P)):
+            return False
+        for q in Q:
+            p = forward_kinematics(q, "tcp")[:3, 3]
+            if np.any(p < self._ws_lo) or np.any(p > self._ws_hi):
+                return False
+        if self.collision is not None:
+            return not any(self.collision.check(q).colliding for q in Q)
+        return True
 
     def with_obstacles(self, obstacles) -> "SafetyGate":
         """A gate with the same limits that also rejects collisions with ``obstacles``."""

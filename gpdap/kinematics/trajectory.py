@@ -10,8 +10,10 @@
   time scaling peaking at ``speed``) with IK per sample seeded from the previous sample and a
   continuity check; raises :class:`~gpdap.kinematics.ik.KinematicsError` when it is infeasible.
 
-Every trajectory returned has ``q[0]`` = the (clamped) start; it passes
-:meth:`SafetyGate.check_trajectory` with the default limits.
+Every trajectory returned has ``q[0]`` = the (clamped) start and has passed
+:meth:`SafetyGate.check_trajectory` of ``gate`` (the default gate unless told otherwise; pass a
+gate with obstacles to plan around them, or ``gate=None`` to skip): a motion the gate would refuse
+raises :class:`~gpdap.errors.SafetyError` here, at planning time, not half-way through streaming.
 """
 from __future__ import annotations
 
@@ -24,10 +26,11 @@ from gpdap.errors import ConfigError
 from gpdap.kinematics.fk import forward_kinematics
 from gpdap.kinematics.ik import KinematicsError, solve_ik
 from gpdap.kinematics.model import JOINT_LOWER, JOINT_MAX_VELOCITY, JOINT_UPPER
-from gpdap.kinematics.safety import CYCLE_S, SafetyLimits
+from gpdap.kinematics.safety import CYCLE_S, SafetyGate, SafetyLimits
 
 _MARGIN = SafetyLimits().joint_margin  # [rad]
 START_TOLERANCE = 0.01  # [rad] a start further than this outside the hard limits is an error
+DEFAULT_GATE = SafetyGate()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,7 +95,8 @@ def clamp_target(q) -> np.ndarray:
     return np.clip(_vec(q, "target"), JOINT_LOWER + _MARGIN, JOINT_UPPER - _MARGIN)
 
 
-def plan_joint_trajectory(q0, q1, qd0=None, qdd0=None, limits: TrajectoryLimits = TrajectoryLimits()) -> JointTrajectory:
+def plan_joint_trajectory(q0, q1, qd0=None, qdd0=None, limits: TrajectoryLimits = TrajectoryLimits(),
+                          gate: SafetyGate | None = DEFAULT_GATE) -> JointTrajectory:
     """Time-optimal jerk-limited motion from state (q0, qd0, qdd0) to ``q1`` at rest, sampled every dt."""
     q0 = _vec(q0, "q0")
     q0c = np.clip(q0, JOINT_LOWER, JOINT_UPPER)
@@ -128,17 +132,20 @@ def plan_joint_trajectory(q0, q1, qd0=None, qdd0=None, limits: TrajectoryLimits 
     if over.any():
         j = int(np.flatnonzero(over.any(axis=0))[0])
         raise KinematicsError(f"J{j + 1} cannot stop inside its limits from the current velocity; slow down first")
+    if gate is not None:
+        gate.check_trajectory(Q, q0c)
     return JointTrajectory(t=t, q=Q, qd=QD, qdd=QDD, dt=limits.dt, target=target)
 
 
-def plan_path(waypoints, qd0=None, qdd0=None, limits: TrajectoryLimits = TrajectoryLimits()) -> JointTrajectory:
+def plan_path(waypoints, qd0=None, qdd0=None, limits: TrajectoryLimits = TrajectoryLimits(),
+              gate: SafetyGate | None = DEFAULT_GATE) -> JointTrajectory:
     """Chain ``[q0, q1, ...]`` (q0 = the current position) into one trajectory, at rest at each via point."""
     pts = [_vec(w, f"waypoint {i}") for i, w in enumerate(waypoints)]
     if len(pts) < 2:
         raise ConfigError(f"a path needs the start and at least one target, got {len(pts)} point(s)")
-    segs = [plan_joint_trajectory(pts[0], pts[1], qd0, qdd0, limits)]
+    segs = [plan_joint_trajectory(pts[0], pts[1], qd0, qdd0, limits, gate)]
     for p in pts[2:]:
-        segs.append(plan_joint_trajectory(segs[-1].target, p, limits=limits))
+        segs.append(plan_joint_trajectory(segs[-1].target, p, limits=limits, gate=gate))
     return concatenate(segs)
 
 
@@ -189,6 +196,7 @@ def cartesian_approach(
     *,
     angular_speed: float = 0.5,
     limits: TrajectoryLimits = TrajectoryLimits(),
+    gate: SafetyGate | None = DEFAULT_GATE,
 ) -> JointTrajectory:
     """A straight TCP line from FK(``q_start``) to the goal, at most ``speed`` [m/s] and
     ``angular_speed`` [rad/s], starting and ending at rest; IK per 200 Hz sample."""
@@ -235,4 +243,6 @@ def cartesian_approach(
     QD = np.gradient(Q, limits.dt, axis=0)
     QD[0] = QD[-1] = 0.0
     QDD = np.gradient(QD, limits.dt, axis=0)
+    if gate is not None:
+        gate.check_trajectory(Q, Q[0])
     return JointTrajectory(t=t, q=Q, qd=QD, qdd=QDD, dt=limits.dt, target=Q[-1].copy())
