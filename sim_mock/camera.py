@@ -46,6 +46,7 @@ def d405_intrinsics(resolution=(848, 480)) -> Intrinsics:
                           + ", ".join(f"{w}x{h}" for w, h in RESOLUTIONS))
     f = RESOLUTIONS[key]
     w, h = key
+    f = float(f)
     return Intrinsics(fx=f, fy=f, cx=(w - 1) / 2, cy=(h - 1) / 2, width=w, height=h)
 
 

@@ -302,6 +302,17 @@ class World:
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=int(n))
 
+    def teleport_arm(self, q, gripper_width: float | None = None) -> None:
+        """Move the arm (and optionally the fingers) to ``q`` at rest, leaving the boxes where they are."""
+        self.data.qpos[self._qadr] = np.asarray(q, dtype=float)
+        self.data.qvel[self._dadr] = 0.0
+        self.set_arm_ctrl(q)
+        if gripper_width is not None:
+            for a in self._finger_qadr:
+                self.data.qpos[a] = 0.5 * float(np.clip(gripper_width, 0.0, GRIPPER_STROKE))
+            self.set_gripper_ctrl(gripper_width)
+        mujoco.mj_forward(self.model, self.data)
+
     # --- poses -----------------------------------------------------------------------------
     def camera_pose(self) -> np.ndarray:
         """``T_base_cam`` (4x4) of the wrist camera, OpenCV optical frame, at the current state."""
