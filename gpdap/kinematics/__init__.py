@@ -5,6 +5,10 @@ Public API (other code and outside checks use these names)::
     JOINT_LIMITS                       (lower, upper) arrays [rad]
     forward_kinematics(q, frame="tcp") -> 4x4 T_base_frame
     solve_ik(T_base_tcp, q_seed)       -> IKResult(q, success, position_error, rotation_error, iterations)
+
+The heavier parts are imported from their modules: ``collision`` (CollisionChecker, Obstacle),
+``trajectory`` (plan_joint_trajectory, plan_path, cartesian_approach) and ``safety``
+(SafetyGate, SafetyLimits) -- every command to an arm passes ``SafetyGate``.
 """
 from gpdap.kinematics.model import (  # noqa: F401
     GRIPPER_STROKE,
@@ -21,6 +25,6 @@ from gpdap.kinematics.model import (  # noqa: F401
 from gpdap.kinematics.fk import forward_kinematics, frame_jacobian, link_poses  # noqa: F401
 
 try:  # filled in by ik.py
-    from gpdap.kinematics.ik import IKResult, solve_ik  # noqa: F401
+    from gpdap.kinematics.ik import IKResult, KinematicsError, solve_ik  # noqa: F401
 except ImportError:  # pragma: no cover - during bring-up only
     pass

@@ -173,6 +173,8 @@ class SafetyGate:
             raise SafetyError(f"{what} must be 6 joint angles [rad], got {q!r}", check="shape") from None
         if v.shape != (6,):
             raise SafetyError(f"{what} must have 6 joint angles (J1..J6) [rad], got shape {v.shape}", check="shape")
+        if np.isfinite(v).all():
+            return v
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             j = int(bad[0])
@@ -180,7 +182,7 @@ class SafetyGate:
         return v
 
     def _check_limits(self, q: np.ndarray, prev: np.ndarray | None) -> None:
-        if np.all((q >= self._lo_soft) & (q <= self._hi_soft)):
+        if (q >= self._lo_soft).all() and (q <= self._hi_soft).all():
             return  # the common case, without a Python loop
         for j in range(6):
             lo, hi = JOINT_LOWER[j], JOINT_UPPER[j]
@@ -207,6 +209,8 @@ class SafetyGate:
 
     def _check_step(self, q: np.ndarray, prev: np.ndarray) -> None:
         d = np.abs(q - prev)
+        if (d <= self._step).all():
+            return
         over = np.flatnonzero(d > self._step)
         if over.size:
             j = int(over[0])
@@ -218,6 +222,8 @@ class SafetyGate:
 
     def _check_workspace(self, q: np.ndarray) -> None:
         p = forward_kinematics(q, "tcp")[:3, 3]
+        if (p >= self._ws_lo).all() and (p <= self._ws_hi).all():
+            return
         out = np.flatnonzero((p < self._ws_lo) | (p > self._ws_hi))
         if out.size:
             k = int(out[0])
