@@ -191,17 +191,18 @@ def solve_ik(
     T_flange = T.copy()
     T_flange[:3, 3] -= offset * R[:, 2]
 
-    best = (np.inf, q_seed, np.inf, np.inf)  # (score, q, pe, re)
+    best = ((True, np.inf), q_seed, np.inf, np.inf)  # ((failed, score), q, pe, re): success first
     iters = 0
 
     def attempt(q0: np.ndarray, n: int) -> bool:
         nonlocal best, iters
         q, pe, re, it = _dls(pm, fid, oMdes, q0, n, damping)
         iters += it
-        score = pe + 0.1 * re  # [m]; 1 rad weighs like 0.1 m
+        good = pe < POS_TOL and re < ROT_TOL
+        score = (not good, pe + 0.1 * re)  # [m]; 1 rad weighs like 0.1 m
         if score < best[0]:
             best = (score, q, pe, re)
-        return pe < POS_TOL and re < ROT_TOL
+        return good
 
     # 1. closed form, nearest to the seed first; each checked by FK (polished by DLS if needed)
     cands = analytic_candidates(T_flange, pm, q_seed)
@@ -210,7 +211,7 @@ def solve_ik(
     for c in cands:
         pe, re = _pose_error(pm, fid, oMdes, c)
         if pe < 0.5 * POS_TOL and re < 0.5 * ROT_TOL:
-            best, ok = (pe + 0.1 * re, c, pe, re), True
+            best, ok = ((False, pe + 0.1 * re), c, pe, re), True
             break
         if attempt(c, 5):
             ok = True
