@@ -215,14 +215,16 @@ def _cone_candidate(rng, cam: np.ndarray, target: SceneBox, size, name, rgba) ->
 
 
 def _corridor_candidate(rng, cam: np.ndarray, target: SceneBox, size, name, rgba, cfg: ResetConfig) -> SceneBox:
-    """Rule 3: between the robot and the target, near the camera-target line."""
-    t = np.asarray(target.center[:2])
-    c = cam[:2]
-    u = t - c
+    """Rule 3: between the robot and the target, near the camera-target line, where the line of
+    sight has come down to the obstacle's height (from a bit before the rule-2 plane on)."""
+    t = np.asarray(target.center)
+    s_h = (cam[2] - size[2]) / max(cam[2] - 0.5 * t[2], 1e-6)  # fraction where the ray is at z = h
+    f = float(rng.uniform(float(np.clip(s_h - 0.25, 0.0, 0.95)), 1.0))
+    u = t[:2] - cam[:2]
     L = max(np.linalg.norm(u), 1e-9)
     u /= L
     v = np.array([-u[1], u[0]])
-    xy = c + float(rng.uniform(0.0, L)) * u + float(rng.uniform(-1, 1)) * cfg.corridor_half_width * v
+    xy = cam[:2] + f * L * u + float(rng.uniform(-1, 1)) * cfg.corridor_half_width * v
     return SceneBox(name, (float(xy[0]), float(xy[1]), 0.5 * size[2]), size, float(rng.uniform(-np.pi, np.pi)), rgba)
 
 

@@ -213,7 +213,7 @@ class World:
         self.tcp_offset = float(tcp_offset)
         self.T_flange_cam = _as_T(DEFAULT_T_FLANGE_CAM if T_flange_cam is None else T_flange_cam, "T_flange_cam").copy()
         self.lock = threading.RLock()  # hold around step/render when several threads share the world
-        table = ('<geom name="table" type="box" pos="0.3 0 -0.02" size="0.6 0.6 0.02" rgba="0.55 0.45 0.35 1" '
+        table = ('<geom name="table" type="box" pos="0.4 0 -0.02" size="1.0 1.0 0.02" rgba="0.55 0.45 0.35 1" '
                  'friction="1.0 0.02 0.001"/>')
         light = ('<light name="top" pos="0.3 0 1.5" dir="0 0 -1" directional="true" castshadow="false" '
                  'diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>'
