@@ -224,7 +224,6 @@ def solve_ik(
         if attempt(rng.uniform(JOINT_LOWER, JOINT_UPPER), max_iters):
             ok = True
             break
-    _, q, _, _ = best
-    pe, re = _pose_error(pm, fid, oMdes, q)
+    _, q, pe, re = best  # errors measured at q itself (FK in _pose_error / _dls)
     return IKResult(q=q.copy(), success=bool(pe < POS_TOL and re < ROT_TOL),
-                    position_error=pe, rotation_error=re, iterations=iters)
+                    position_error=float(pe), rotation_error=float(re), iterations=iters)
