@@ -1,0 +1,331 @@
+"""A CPU grasp detector that needs no weights: GPG-style candidates scored by antipodal quality.
+
+Pipeline, in the camera frame (points in metres):
+
+1. voxel-downsample the cloud; normals by PCA over the k nearest neighbours, turned towards the
+   camera; a boundary vector per point (the offset of its neighbours' centroid in the tangent
+   plane), which stands in for the normal of an unseen wall below a visible edge;
+2. find the dominant plane (RANSAC); when the rest of the cloud lies on the camera's side of it,
+   it is the support (table) and seeds are drawn from the other points only, while the collision
+   filter still sees every point;
+3. at each seed, GPG-style frames: approach = -normal, closing axis turned about the approach in
+   ``n_angles`` steps over 180 deg, fingertips ``depths`` past the surface;
+4. per candidate: the points between the finger pads give the object's extent along the closing
+   axis (the grasp is re-centred on it; width = extent + 2 margins, within the 70 mm stroke) and
+   the two contact patches; each patch's quality is how far its normals sit inside the friction
+   cone (half-angle atan(mu)) around the closing axis, mapped to [0, 1]; the score is the
+   geometric mean of both sides times a contact-support factor;
+5. a model-free collision filter: no cloud point may lie inside either finger (full opening
+   width) or the palm; then NMS and the best ``max_grasps``.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gpdap.errors import ConfigError
+from gpdap.kinematics.model import GRIPPER_STROKE
+from gpdap.perception.grasps import GraspGroup
+
+
+@dataclass(frozen=True, kw_only=True)
+class AntipodalConfig:
+    voxel_size: float = 0.005  # [m] downsampling grid
+    collision_voxel: float = 0.008  # [m] grid of the cloud the collision filter checks
+    normal_k: int = 12  # neighbours for PCA normals
+    num_seeds: int = 96
+    seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
+    n_angles: int = 6  # closing-axis turns over 180 deg
+    depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
+    friction: float = 0.6  # mu; cone half-angle atan(mu)
+    margin: float = 0.008  # [m] finger clearance on each side of the object
+    stroke: float = GRIPPER_STROKE  # [m] maximum opening
+    finger_thickness: float = 0.012  # [m] along closing
+    finger_height: float = 0.022  # [m] pad extent along the grasp's height axis
+    pad_length: float = 0.05  # [m] contact pad, ending at the fingertip
+    finger_length: float = 0.075  # [m] fingertip to palm
+    palm_size: tuple[float, float, float] = (0.09, 0.11, 0.06)  # [m] along approach, closing, height
+    neighbourhood: float = 0.08  # [m] radius of the points a candidate looks at
+    max_neighbours: int = 768
+    min_points: int = 6  # points between the pads
+    support_plane: bool = True
+    plane_tol: float = 0.004  # [m]
+    nms_translation: float = 0.02  # [m]
+    nms_rotation: float = np.deg2rad(30.0)  # [rad]
+    max_grasps: int = 100
+    max_collision_checks: int = 120  # best candidates that reach the collision filter
+    seed: int = 0
+
+    def __post_init__(self):
+        if not 0 < self.voxel_size < 0.05:
+            raise ConfigError(f"voxel_size must be in (0, 0.05) m, got {self.voxel_size}")
+        if self.num_seeds < 1 or self.n_angles < 1 or self.max_grasps < 1 or self.normal_k < 3:
+            raise ConfigError("num_seeds, n_angles, max_grasps must be >= 1 and normal_k >= 3")
+        if not self.depths or min(self.depths) <= 0 or max(self.depths) >= self.pad_length:
+            raise ConfigError(f"depths must be in (0, pad_length={self.pad_length}) m, got {self.depths}")
+        if not 0 < self.stroke <= GRIPPER_STROKE + 1e-9:
+            raise ConfigError(f"stroke must be in (0, {GRIPPER_STROKE}] m, got {self.stroke}")
+        if self.friction <= 0:
+            raise ConfigError(f"friction must be > 0, got {self.friction}")
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(N, 3) -> (M, 3): the centroid of the points in each occupied voxel."""
+    ijk = np.floor(points / voxel).astype(np.int64)
+    ijk -= ijk.min(axis=0)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    out = np.stack([np.bincount(inv, points[:, k], counts.size) for k in range(3)], axis=1)
+    return out / counts[:, None]
+
+
+def estimate_normals(points: np.ndarray, tree: cKDTree, k: int, query: np.ndarray | None = None,
+                     viewpoint=np.zeros(3)):
+    """PCA normals turned towards ``viewpoint`` and boundary vectors of ``points[query]``. Both (Q, 3).
+
+    A boundary vector points out of the surface's edge, in the tangent plane, with a length in
+    [0, 1] saying how clearly the point is an edge (0 inside a surface)."""
+    q = points if query is None else points[query]
+    k = min(k, points.shape[0])
+    _, nn = tree.query(q, k=k)
+    nb = points[nn]  # (Q, k, 3)
+    centroid = nb.mean(axis=1)
+    d = nb - centroid[:, None, :]
+    cov = np.einsum("mki,mkj->mij", d, d) / k
+    _, vecs = np.linalg.eigh(cov)
+    n = vecs[:, :, 0]
+    n *= np.where(np.sum(n * (viewpoint - q), axis=1) < 0, -1.0, 1.0)[:, None]
+    off = q - centroid
+    off -= np.sum(off * n, axis=1, keepdims=True) * n  # in the tangent plane
+    rms = np.sqrt(np.mean(np.sum(d * d, axis=2), axis=1)) + 1e-12
+    strength = np.clip((np.linalg.norm(off, axis=1) / rms - 0.15) / 0.25, 0.0, 1.0)
+    b = off / (np.linalg.norm(off, axis=1, keepdims=True) + 1e-12) * strength[:, None]
+    return n, b
+
+
+def support_plane_mask(points: np.ndarray, rng: np.random.Generator, tol: float, iters: int = 64):
+    """(inliers (M,) bool, (unit normal n, offset o)) of the dominant plane when the other points lie
+    on the camera's side of it (``n . p + o > 0`` there); else (no inliers, None)."""
+    m = points.shape[0]
+    none = np.zeros(m, dtype=bool), None
+    if m < 30:
+        return none
+    tri = points[rng.integers(0, m, size=(iters, 3))]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ok = np.linalg.norm(nrm, axis=1) > 1e-9
+    if not ok.any():
+        return none
+    nrm = nrm[ok] / np.linalg.norm(nrm[ok], axis=1, keepdims=True)
+    off = -np.sum(nrm * tri[ok, 0], axis=1)
+    dist = points @ nrm.T + off  # (M, H)
+    best = int(np.argmax(np.sum(np.abs(dist) < tol, axis=0)))
+    inl = np.abs(dist[:, best]) < tol
+    if inl.sum() < 0.2 * m:
+        return none
+    dcam = off[best]  # signed distance of the camera (origin) to the plane
+    others = dist[~inl, best]
+    if others.size and np.mean(np.sign(others) == np.sign(dcam)) < 0.9:
+        return none
+    sgn = 1.0 if dcam > 0 else -1.0
+    return inl, (nrm[best] * sgn, off[best] * sgn)
+
+
+class AntipodalDetector:
+    """The default :class:`~gpdap.perception.grasps.GraspDetector`: CPU only, seedable."""
+
+    def __init__(self, config: AntipodalConfig | None = None):
+        self.config = config or AntipodalConfig()
+        self._rng = np.random.default_rng(self.config.seed)
+        self._plane = None  # (normal, offset) of the support plane found in the last cloud
+
+    def detect(self, points_cam: np.ndarray, colors: np.ndarray | None = None) -> GraspGroup:
+        cfg = self.config
+        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)] if pts.size else pts
+        if pts.shape[0] < cfg.min_points * 2:
+            return GraspGroup()
+        P = voxel_downsample(pts, cfg.voxel_size)  # (M, 3)
+        tree = cKDTree(P)
+        Pc = voxel_downsample(pts, cfg.collision_voxel)  # coarser cloud for the collision filter
+        tree_c = cKDTree(Pc)
+        plane, self._plane = (support_plane_mask(P, self._rng, cfg.plane_tol) if cfg.support_plane
+                          else (np.zeros(len(P), bool), None))
+        rest = np.flatnonzero(~plane)
+        if rest.size < cfg.min_points:
+            return GraspGroup()
+        # contacts come from the points off the support plane; collisions see every point
+        normals, bvec = estimate_normals(P, tree, cfg.normal_k, rest)
+        Q = P[rest]
+        seeds = _spread_seeds(Q, np.arange(rest.size), cfg.seed_spacing, cfg.num_seeds, self._rng)
+        return self._evaluate(Q, normals, bvec, cKDTree(Q), seeds, Pc, tree_c)
+
+    def collision_free(self, points_cam: np.ndarray, grasps: GraspGroup) -> np.ndarray:
+        """(N,) bool: which grasps (camera frame) have no cloud point inside a finger or the palm.
+        The support-plane rule applies with the plane found by the last :meth:`detect`."""
+        pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        Pc = voxel_downsample(pts, self.config.collision_voxel)
+        return self._collision_free(Pc, cKDTree(Pc), grasps.rotations, grasps.translations, grasps.widths,
+                                    grasps.depths)
+
+    # --- candidates -------------------------------------------------------------------------------
+    def _evaluate(self, P, normals, bvec, tree, seeds, Pc, tree_c) -> GraspGroup:
+        cfg = self.config
+        # points that can touch a pad: within the pads' reach of the seed
+        reach = np.sqrt((cfg.stroke / 2) ** 2 + (cfg.finger_height / 2) ** 2 + (cfg.pad_length - min(cfg.depths)) ** 2)
+        nn, valid = _padded_ball(tree, P[seeds], reach)  # (S, K)
+        p0 = P[seeds]  # (S, 3)
+        a = -normals[seeds]  # approach (S, 3)
+        t1 = np.cross(a, np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+        t2 = np.cross(a, t1)
+        B = np.stack([a, t1, t2], axis=2)  # (S, 3, 3)
+        # polar coordinates about the approach: closing c = cos t1 + sin t2, height h = cos t2 - sin t1
+        x, u, v = np.moveaxis(np.matmul(P[nn] - p0[:, None, :], B), 2, 0)  # (S, K) each
+        _, nu, nv = np.moveaxis(np.matmul(normals[nn], B), 2, 0)
+        _, bu, bv = np.moveaxis(np.matmul(bvec[nn], B), 2, 0)
+        ang = _closing_angles(nu, nv, bu, bv, valid, cfg.n_angles)  # (S, A)
+        ca, sa = np.cos(ang), np.sin(ang)
+        A = ang.shape[1]
+        lo, hi = min(cfg.depths) - cfg.pad_length, max(cfg.depths)
+        ps, pk = np.nonzero(valid & (x >= lo) & (x <= hi))
+        pu, pv = u[ps, pk], v[ps, pk]
+        py = ca[ps] * pu[:, None] + sa[ps] * pv[:, None]  # (E, A)
+        pz = ca[ps] * pv[:, None] - sa[ps] * pu[:, None]
+        e, pa = np.nonzero((np.abs(pz) <= cfg.finger_height / 2) & (np.abs(py) <= cfg.stroke / 2))
+        s_, k_ = ps[e], pk[e]
+        y_, z_, x_ = py[e, pa], pz[e, pa], x[s_, k_]
+        cs, ss = ca[s_, pa], sa[s_, pa]
+        align = np.maximum(np.abs(cs * nu[s_, k_] + ss * nv[s_, k_]), np.abs(cs * bu[s_, k_] + ss * bv[s_, k_]))
+        cand = s_ * A + pa  # pairs come out ordered by seed; order by candidate
+        order = np.argsort(cand, kind="stable")
+        cand, y_, z_, x_, align = cand[order], y_[order], z_[order], x_[order], align[order]
+        found = []  # (score, width, R, t, depth) per depth
+        for d in cfg.depths:
+            m = (x_ >= d - cfg.pad_length) & (x_ <= d)
+            if not m.any():
+                continue
+            ids, score, width, yc = self._contacts(cand[m], y_[m], z_[m], align[m], d)
+            if ids.size == 0:
+                continue
+            si, ai = ids // A, ids % A
+            c = ca[si, ai, None] * t1[si] + sa[si, ai, None] * t2[si]
+            h = ca[si, ai, None] * t2[si] - sa[si, ai, None] * t1[si]
+            R = np.stack([a[si], c, h], axis=2)  # columns approach, closing, height
+            found.append(GraspGroup.from_parts(score, width, R, p0[si] + yc[:, None] * c,
+                                               heights=cfg.finger_height, depths=d).array)
+        if not found:
+            return GraspGroup()
+        g = GraspGroup(np.concatenate(found)).sort()[: cfg.max_collision_checks]
+        g = g[self._collision_free(Pc, tree_c, g.rotations, g.translations, g.widths, g.depths)]
+        return g.nms(cfg.nms_translation, cfg.nms_rotation)[: cfg.max_grasps]
+
+    def _contacts(self, cd, yd, zd, ad, d):
+        """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted)."""
+        cfg = self.config
+        starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]])
+        ids = cd[starts]
+        npts = np.diff(np.r_[starts, cd.size])
+        ymax = np.maximum.reduceat(yd, starts)
+        ymin = np.minimum.reduceat(yd, starts)
+        width = ymax - ymin + 2 * cfg.margin
+        seg = np.repeat(np.arange(ids.size), npts)
+        cos_cone = np.cos(np.arctan(cfg.friction))
+        slab = 0.6 * cfg.voxel_size
+        q = np.ones(ids.size)
+        support = np.ones(ids.size)
+        for sign, edge in ((1.0, ymax), (-1.0, ymin)):
+            patch = sign * (yd - edge[seg]) >= -slab  # the points a pad touches first
+            cnt = np.maximum(np.bincount(seg[patch], minlength=ids.size), 1)
+            mean_align = np.bincount(seg[patch], ad[patch], minlength=ids.size) / cnt
+            q *= np.clip((mean_align - cos_cone) / (1.0 - cos_cone), 0.0, 1.0)  # inside the friction cone
+            zp = np.where(patch, zd, np.nan)
+            zs = np.nan_to_num(np.fmax.reduceat(zp, starts) - np.fmin.reduceat(zp, starts))
+            support = np.minimum(support, np.clip(zs / (0.5 * cfg.finger_height), 0.0, 1.0))
+        score = np.sqrt(q) * (0.5 + 0.5 * support) * (0.85 + 0.15 * d / max(cfg.depths))
+        ok = (npts >= cfg.min_points) & (width <= cfg.stroke) & (score > 0)
+        return ids[ok], score[ok], width[ok], ((ymin + ymax) / 2)[ok]
+
+    def _collision_free(self, P, tree, R, t, width, depth):
+        """(C,) bool: no cloud point inside a finger or the palm, and neither below the support plane.
+
+        Grasp-frame geometry (x approach, y closing, z height, origin t): fingers span x in
+        (depth - finger_length, depth), |y| in (width/2, width/2 + finger_thickness),
+        |z| < finger_height/2; the palm is the ``palm_size`` box behind the fingers."""
+        cfg = self.config
+        if len(t) == 0:
+            return np.zeros(0, dtype=bool)
+        eps = 0.001  # [m] points this close to a surface do not count
+        pa, pc, ph = cfg.palm_size
+        d = depth[:, None]
+        root = d - cfg.finger_length  # where the fingers meet the palm
+        back = root - pa
+        mid = (back + d) / 2  # (C, 1) the gripper volume's centre along approach
+        r = float(np.sqrt(((cfg.finger_length + pa) / 2) ** 2 + (pc / 2) ** 2 + (ph / 2) ** 2))
+        nn, valid = _padded_ball(tree, t + mid * R[:, :, 0], r)
+        x, y, z = np.moveaxis(np.matmul(P[nn] - t[:, None, :], R), 2, 0)  # (C, K) in the grasp frame
+        yy, z = np.abs(y), np.abs(z)
+        hw = (width / 2)[:, None]
+        finger = ((x > root) & (x < d - eps) & (z < cfg.finger_height / 2 - eps)
+                  & (yy > hw + eps) & (yy < hw + cfg.finger_thickness))
+        palm = (x <= root) & (x > back) & (yy < pc / 2) & (z < ph / 2)
+        free = ~np.any((finger | palm) & valid, axis=1)
+        if self._plane is not None:  # the support is solid: fingers and palm stay above it
+            n, o = self._plane
+            unit = np.array([[cy, cz] for cy in (-1.0, 1.0) for cz in (-1.0, 1.0)])  # (4, 2)
+            C = len(t)
+            fy = (width / 2 + cfg.finger_thickness)[:, None] * unit[None, :, 0]
+            fz = np.broadcast_to(cfg.finger_height / 2 * unit[None, :, 1], (C, 4))
+            py, pz = np.broadcast_to(pc / 2 * unit[:, 0], (C, 4)), np.broadcast_to(ph / 2 * unit[:, 1], (C, 4))
+            lx = np.concatenate([np.repeat(root, 4, 1), np.repeat(d, 4, 1), np.repeat(back, 4, 1), np.repeat(root, 4, 1)], 1)
+            ly = np.concatenate([fy, fy, py, py], 1)
+            lz = np.concatenate([fz, fz, pz, pz], 1)
+            corners = t[:, None, :] + np.einsum("cij,ckj->cki", R, np.stack([lx, ly, lz], axis=2))  # (C, 16, 3)
+            free &= np.all(corners @ n + o > 0.002, axis=1)
+        return free
+
+
+def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.ndarray:
+    """(S, n_angles) closing-axis angles [rad] in each seed's tangent frame.
+
+    The neighbours' normals and edge vectors, projected on the tangent plane, vote in a histogram
+    of directions modulo 180 deg; the closing axes are the strongest direction, the next peak at
+    least 30 deg away, each with its perpendicular, then evenly spread angles."""
+    S = nu.shape[0]
+    w = np.concatenate([np.hypot(nu, nv), np.hypot(bu, bv)], axis=1) * np.tile(valid, 2)
+    th = np.mod(np.concatenate([np.arctan2(nv, nu), np.arctan2(bv, bu)], axis=1), np.pi)
+    b = np.minimum((th / np.pi * bins).astype(np.int64), bins - 1)
+    hist = np.bincount((np.arange(S)[:, None] * bins + b).ravel(), w.ravel(), S * bins).reshape(S, bins)
+    hist = hist + 0.5 * (np.roll(hist, 1, axis=1) + np.roll(hist, -1, axis=1))
+    step = np.pi / bins
+    p1 = np.argmax(hist, axis=1)
+    dist = np.abs((np.arange(bins)[None, :] - p1[:, None] + bins // 2) % bins - bins // 2)
+    p2 = np.argmax(np.where(dist * step >= np.deg2rad(30), hist, -1.0), axis=1)
+    a1, a2 = (p1 + 0.5) * step, (p2 + 0.5) * step
+    cols = [a1, a1 + np.pi / 2, a2, a2 + np.pi / 2]
+    extra = max(n_angles - 4, 0)
+    cols += [a1 + np.pi * (i + 1) / (extra + 1) for i in range(extra)]
+    return np.stack(cols[:max(n_angles, 1)], axis=1)
+
+
+def _spread_seeds(P, candidates, spacing, n, rng):
+    """Up to n indices from ``candidates``, at most one per ``spacing`` cell, picked at random."""
+    perm = rng.permutation(candidates)
+    keys = np.floor(P[perm] / spacing).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    picks = perm[np.sort(first)]
+    return picks if picks.size <= n else rng.choice(picks, size=n, replace=False)
+
+
+def _padded_ball(tree: cKDTree, centres: np.ndarray, r: float):
+    """Neighbours within r of each centre as (C, K) indices and a validity mask."""
+    lists = tree.query_ball_point(centres, r, return_sorted=False)
+    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    K = max(int(lens.max()), 1) if lens.size else 1
+    idx = np.zeros((len(lists), K), dtype=np.int64)
+    valid = np.arange(K)[None, :] < lens[:, None]
+    idx[valid] = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
+    return idx, valid
