@@ -35,7 +35,7 @@ class ActionSpec:
     max_rotation: float = 0.25  # [rad] per policy step, the rotation vector's norm is clipped to it
     huge_factor: float = 10.0  # an action beyond huge_factor x the clip is refused as a broken policy
     grasp_threshold: float = 0.5  # the trigger entry of the vector form fires above this
-    policy_rate_hz: float = 5.0  # policy steps per second of trial time
+    policy_rate_hz: float = 2.0  # policy steps per second of trial time (a step streams at least 1/rate s)
 
     def __post_init__(self):
         for name in ("max_translation", "max_rotation", "policy_rate_hz"):

@@ -1,0 +1,451 @@
+"""One trial, backend-agnostic: reset -> perceive -> act -> stream -> judge -> log.
+
+Per policy step k (``spec.max_steps`` = T of them at most):
+
+1. read the joint state and a wrist RGB-D frame; ``T_base_cam = FK(q) . T_flange_cam``;
+2. the target locator updates the ROI; every ``spec.detect_every`` steps (and at step 0) the
+   cloud goes through the grasp detector, the grasps into the base frame and into the fusion;
+3. the observation (``gpdap.policy.observation``) goes to the policy; its action is clipped by
+   the spec (a NaN or huge action stops the trial);
+4. the TCP delta becomes a TCP goal, IK seeded from the current joints, a ruckig trajectory that
+   the safety gate checks sample by sample (joint limits, per-cycle step, workspace, collision
+   with the table and the layout's obstacles), streamed through ``PiperArm`` at 200 Hz, padded
+   with holds to the policy period;
+5. metrics (ground truth in the mock only) and the step go to the trial log.
+
+On a grasp trigger (or at step T) the best fused grasp inside the ROI that IK and the collision
+check accept is executed: joint move to a pre-grasp 8 cm back along its approach, straight-line
+approach, close, 5 cm straight lift. Success as in the paper: visibility >= 80 % reached, TCP
+within 10 cm of the target, no collision. A trial also ends on a collision, a safety rejection, a
+driver error, a policy error or Ctrl-C; the arm is always left stopped (the backend's close).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gpdap.errors import ConfigError, DriverError, GpdapError, PolicyError, SafetyError
+from gpdap.kinematics import forward_kinematics
+from gpdap.kinematics.ik import KinematicsError, solve_ik
+from gpdap.kinematics.model import GRIPPER_STROKE
+from gpdap.policy.base import Action, SceneInfo, clip_action
+from gpdap.policy.observation import build_observation
+from gpdap.policy.spec import PolicySpec
+from gpdap.triallog import TrialLogWriter
+
+BACKENDS = ("mock", "real")
+LEVELS = ("none", "simple", "medium", "hard")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialConfig:
+    backend: str = "mock"
+    policy: str = "nbv"
+    level: str = "medium"
+    seed: int = 0
+    placement: str = "reset"
+    target_from: str = "layout"
+    spec: PolicySpec = field(default_factory=PolicySpec)
+    can_channel: str = "can0"
+    calib: str | None = None  # hand-eye YAML; the mock uses its true mount when None
+    out_dir: str = "trials"
+    pregrasp: float = 0.08  # [m] back along the approach
+    lift: float = 0.05  # [m]
+    grasp_candidates: int = 8  # best ROI grasps tried in turn at the trigger
+    approach_speed: float = 0.08  # [m/s]
+    success_visibility: float = 0.8
+    success_distance: float = 0.10  # [m]
+    log_images: bool = True
+    noise: bool = True
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"unknown backend {self.backend!r}; choose one of {', '.join(BACKENDS)}")
+        if self.level not in LEVELS:
+            raise ConfigError(f"unknown level {self.level!r}; choose one of {', '.join(LEVELS)}")
+        if self.target_from not in ("layout", "color"):
+            raise ConfigError(f"unknown target locator {self.target_from!r}; choose one of layout, color")
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["spec"] = self.spec.to_dict()
+        return d
+
+
+@dataclass
+class TrialResult:
+    success: bool = False
+    max_visibility: float = 0.0
+    min_distance: float | None = None  # [m] TCP to target (ground truth; None on the real arm)
+    collision: bool = False
+    lifted: bool = False
+    steps: int = 0
+    sim_time: float = 0.0  # [s] trial clock
+    wall_time: float = 0.0  # [s]
+    log: str = ""
+    reason: str = ""
+    message: str = ""
+    policy: str = ""
+    level: str = ""
+    seed: int = 0
+    final_roi_score: float = 0.0
+    grasp_attempted: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def apply_delta(T_base_tcp: np.ndarray, action: Action) -> np.ndarray:
+    """The TCP goal: translation added in base, rotation vector applied in base about the TCP."""
+    T = np.array(T_base_tcp, dtype=float)
+    T[:3, :3] = Rotation.from_rotvec(np.asarray(action.rotation, float)).as_matrix() @ T[:3, :3]
+    T[:3, 3] = T[:3, 3] + action.translation
+    return T
+
+
+class Perception:
+    """Camera frame -> ROI, detection every N steps, fusion, ROI score, observed occupancy."""
+
+    def __init__(self, *, T_flange_cam, detector, fusion, locator, occupancy_voxel: float = 0.01,
+                 max_range: float = 0.6, table_clearance: float = 0.004):
+        self.table_clearance = float(table_clearance)  # [m] points lower than this above z = 0 are the table
+        self.T_flange_cam = np.asarray(T_flange_cam, float)
+        self.detector, self.fusion, self.locator = detector, fusion, locator
+        self.voxel, self.max_range = occupancy_voxel, max_range
+        self.occ_keys = np.zeros(0, np.int64)
+        self.last_detections = 0
+
+    def perceive(self, frame, q, detect: bool) -> dict:
+        from gpdap.perception.fusion import roi_score
+        from gpdap.policy.baselines import voxel_codes
+
+        T_base_cam = forward_kinematics(q, "flange") @ self.T_flange_cam
+        roi = self.locator.update(frame, T_base_cam)
+        n_new = 0
+        if detect:
+            pts = cloud_from_frame(frame, self.max_range)  # (N, 3) cam
+            pb = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
+            above = pb[:, 2] > self.table_clearance  # the table is cropped: objects only
+            pts, pb = pts[above], pb[above]
+            if len(pts):
+                grasps = self.detector.detect(pts)
+                n_new = len(grasps)
+                if n_new:
+                    self.fusion.add(grasps.transform(T_base_cam))
+                self.occ_keys = np.union1d(self.occ_keys, voxel_codes(pb, self.voxel))
+        fused = self.fusion.grasps
+        score, n_roi = 0.0, 0
+        if roi is not None and len(fused):
+            score = roi_score(self.fusion, roi)
+            n_roi = int(roi.contains(fused.translations).sum())
+        self.last_detections = n_new
+        return {"T_base_cam": T_base_cam, "roi": roi, "fused": fused, "roi_score": score, "roi_grasps": n_roi,
+                "detected": detect, "new_grasps": n_new,
+                "occupancy": {"voxel": self.voxel, "keys": self.occ_keys}}
+
+
+def cloud_from_frame(frame, max_range: float) -> np.ndarray:
+    """(N, 3) camera-frame points [m] of the valid depth pixels within ``max_range``."""
+    try:
+        from gpdap.perception import pointcloud as pc
+
+        pts = pc.depth_to_points(frame.depth, frame.intrinsics)
+    except (ImportError, AttributeError):  # the documented operation, locally (see gpdap.perception.pointcloud)
+        K = frame.intrinsics
+        v, u = np.nonzero(frame.depth > 0)
+        z = frame.depth[v, u].astype(np.float64)
+        pts = np.c_[(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z]
+    pts = np.asarray(pts, float).reshape(-1, 3)
+    return pts[(pts[:, 2] > 0) & (pts[:, 2] < max_range)]
+
+
+def choose_grasp(fused, roi, q, collision, n: int, pregrasp: float):
+    """The best fused grasps inside the ROI, in score order; the first whose pre-grasp and grasp poses
+    IK reaches collision-free. Returns (T_grasp, T_pre, q_pre, width, score) or None."""
+    from gpdap.perception.grasps import grasp_to_tcp_pose
+
+    if roi is None or len(fused) == 0:
+        return None
+    inside = np.flatnonzero(roi.contains(fused.translations))
+    order = inside[np.argsort(-fused.scores[inside], kind="stable")][:n]
+    for i in order:
+        R, t, d = fused.rotations[i], fused.translations[i], float(fused.depths[i])
+        for flip in (False, True):  # a parallel gripper is symmetric about its approach axis
+            Ri = R @ np.diag([1.0, -1.0, -1.0]) if flip else R
+            T_g = grasp_to_tcp_pose(Ri, t, d)
+            T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
+            r_pre = solve_ik(T_pre, q, restarts=2)
+            if not r_pre.success or (collision is not None and collision.check(r_pre.q).colliding):
+                continue
+            r_g = solve_ik(T_g, r_pre.q, restarts=0)
+            if not r_g.success or (collision is not None and collision.check(r_g.q, float(fused.widths[i])).colliding):
+                continue
+            return T_g, T_pre, r_pre.q, float(fused.widths[i]), float(fused.scores[i])
+    return None
+
+
+class _Runner:
+    """The state of one running trial (see the module docstring for the loop)."""
+
+    def __init__(self, config: TrialConfig, backend, policy, log: TrialLogWriter, progress=None):
+        from gpdap.perception.antipodal import AntipodalConfig, AntipodalDetector
+        from gpdap.perception.fusion import GraspFusion
+        from gpdap.perception.target import make_locator
+
+        self.cfg, self.backend, self.policy, self.log, self.progress = config, backend, policy, log, progress
+        self.spec = config.spec
+        self.arm = backend.arm
+        self.gripper_cmd = GRIPPER_STROKE
+        self.perception = Perception(T_flange_cam=backend.T_flange_cam,
+                                     detector=AntipodalDetector(AntipodalConfig(seed=config.seed)),
+                                     fusion=GraspFusion(), locator=make_locator(config.target_from, backend.scene))
+        self.max_vis, self.min_dist, self.collision = 0.0, math.inf, False
+
+    # --- arm -----------------------------------------------------------------------------------
+    def _stream(self, traj, phase: str, gripper=None):
+        """Stream a trajectory through the driver (its gate checks every sample); log what was sent."""
+        try:
+            res = self.arm.stream(traj, gripper=gripper)
+        except (SafetyError, DriverError) as e:
+            if getattr(e, "result", None) is not None:
+                self._log_stream(e.result, phase)
+            raise
+        self._log_stream(res, phase)
+        return res
+
+    def _log_stream(self, res, phase: str) -> None:
+        g_cmd = res.gripper_cmd
+        g_fb = float(self.arm.state.gripper_width)
+        for k in range(res.n_sent):
+            if g_cmd is not None and np.isfinite(g_cmd[k]):
+                self.gripper_cmd = float(g_cmd[k])
+            self.log.command(float(res.t[k]), res.q_cmd[k], self.gripper_cmd, phase)
+            self.log.joint_state(float(res.t[k]), res.q_fb[k], g_fb)
+
+    def _hold(self, duration: float, phase: str, gripper=None):
+        n = max(1, int(round(duration / 0.005)))
+        q = np.asarray(self.arm.state.q, float)
+        Q = np.tile(self._last_cmd(q), (n, 1))
+        G = None if gripper is None else np.full(n, float(gripper))
+        return self._stream(Q, phase, G)
+
+    def _last_cmd(self, q_meas):
+        return getattr(self, "_q_cmd", None) if getattr(self, "_q_cmd", None) is not None else q_meas
+
+    def _move_joint(self, q_goal, phase: str, min_duration: float = 0.0):
+        from gpdap.kinematics.trajectory import plan_joint_trajectory
+
+        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
+        traj = plan_joint_trajectory(q0, q_goal, gate=None)
+        Q = traj.q
+        n_min = int(math.ceil(min_duration / traj.dt))
+        if len(Q) < n_min:
+            Q = np.vstack([Q, np.tile(Q[-1], (n_min - len(Q), 1))])
+        self._stream(Q, phase)
+        self._q_cmd = Q[-1].copy()
+
+    def _move_line(self, T_goal, phase: str, speed: float):
+        from gpdap.kinematics.trajectory import cartesian_approach
+
+        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
+        traj = cartesian_approach(q0, T_goal, speed, gate=None)
+        self._stream(traj.q, phase)
+        self._q_cmd = traj.q[-1].copy()
+
+    # --- judging -------------------------------------------------------------------------------
+    def _metrics(self) -> dict:
+        m = self.backend.metrics()
+        if m.get("visibility") is not None:
+            self.max_vis = max(self.max_vis, float(m["visibility"]))
+        if m.get("distance") is not None:
+            self.min_dist = min(self.min_dist, float(m["distance"]))
+        self.collision = self.collision or bool(m.get("collision"))
+        return m
+
+    # --- the loop ------------------------------------------------------------------------------
+    def run(self, result: TrialResult) -> None:
+        spec, arm = self.spec, self.arm
+        T = spec.max_steps
+        q0 = np.asarray(arm.state.q, float)
+        self._q_cmd = None
+        info = SceneInfo(spec=spec, level=self.cfg.level, seed=self.cfg.seed, roi=None,
+                         obstacles=tuple(self.backend.scene.get("obstacles", ())), collision=self.arm.safety.collision,
+                         initial_q=q0, T_flange_cam=self.backend.T_flange_cam, intrinsics=self.backend.camera.intrinsics)
+        if self.cfg.target_from == "layout":
+            info = SceneInfo(**{**info.__dict__, "roi": self.perception.locator.roi})
+        self.policy.reset(info)
+        self._hold(0.1, "settle", gripper=GRIPPER_STROKE)  # open the gripper, settle at the start pose
+        for step in range(T):
+            t_step = arm.clock.now()
+            q = np.asarray(arm.state.q, float)
+            frame = self.backend.camera.read()
+            detect = step % spec.detect_every == 0
+            pinfo = self.perception.perceive(frame, q, detect)
+            m = self._metrics()
+            T_tcp = forward_kinematics(q)
+            if detect and self.cfg.log_images:
+                self.log.rgbd(t_step, frame, pinfo["T_base_cam"], T_tcp)
+                self.log.grasps(t_step, step, pinfo["fused"].array)
+            obs = build_observation(spec, step=step, q=q, gripper=float(arm.state.gripper_width), T_base_tcp=T_tcp,
+                                    fused_array=pinfo["fused"].array, roi=pinfo["roi"], image=frame.color, info=pinfo)
+            result.final_roi_score = float(pinfo["roi_score"])
+            metrics = {k: v for k, v in m.items() if k != "collision_pairs"}
+            metrics.update(roi_score=pinfo["roi_score"], roi_grasps=pinfo["roi_grasps"], fused=len(pinfo["fused"]),
+                           new_grasps=pinfo["new_grasps"])
+            if self.progress:
+                self.progress(step, T, metrics)
+            if m.get("collision"):
+                self.log.step(t_step, step, observation=_obs_log(obs), action={}, metrics=metrics)
+                result.steps = step + 1
+                raise _TrialEnd("collision", f"arm touched {m.get('collision_pairs')}")
+            try:
+                action, clipped = clip_action(self.policy.act(obs), spec.action)
+            except PolicyError as e:
+                self.log.step(t_step, step, observation=_obs_log(obs), action={"error": str(e)}, metrics=metrics)
+                result.steps = step + 1
+                raise
+            forced = step == T - 1 and not action.grasp
+            adict = {**action.to_dict(), "clipped": clipped, "forced_grasp": forced}
+            self.log.step(t_step, step, observation=_obs_log(obs), action=adict, metrics=metrics)
+            result.steps = step + 1
+            if action.grasp or forced:
+                self._grasp(pinfo, result)
+                return
+            self._act(action, q, T_tcp, step)
+        raise _TrialEnd("step_limit", "step limit reached")
+
+    def _act(self, action: Action, q, T_tcp, step: int) -> None:
+        T_goal = apply_delta(T_tcp, action)
+        if np.linalg.norm(action.translation) < 1e-6 and np.linalg.norm(action.rotation) < 1e-6:
+            self._hold(self.spec.action.period, "hold")
+            return
+        seed = self._last_cmd(q)
+        r = solve_ik(T_goal, seed, restarts=0)
+        if not r.success:
+            self.log.event(self.arm.clock.now(), "ik_failed", f"step {step}: TCP goal unreachable "
+                           f"({r.position_error * 1e3:.1f} mm); holding", level="warning")
+            self._hold(self.spec.action.period, "hold")
+            return
+        self._move_joint(r.q, "move", min_duration=self.spec.action.period)
+
+    def _grasp(self, pinfo: dict, result: TrialResult) -> None:
+        cfg = self.cfg
+        result.grasp_attempted = True
+        q = self._last_cmd(np.asarray(self.arm.state.q, float))
+        choice = choose_grasp(pinfo["fused"], pinfo["roi"], q, self.arm.safety.collision, cfg.grasp_candidates,
+                              cfg.pregrasp)
+        if choice is None:
+            raise _TrialEnd("no_target_grasp", "no reachable, collision-free fused grasp inside the target ROI")
+        T_g, T_pre, q_pre, width, score = choice
+        t = self.arm.clock.now()
+        self.log.event(t, "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
+                       f"{np.round(T_g[:3, 3], 3).tolist()}")
+        open_w = min(GRIPPER_STROKE, width + 0.02)
+        self._move_joint(q_pre, "pregrasp")
+        self._hold(0.1, "open", gripper=open_w)
+        self._check_collision("pregrasp")
+        self._move_line(T_g, "approach", cfg.approach_speed)
+        self._metrics()
+        self._check_collision("approach")
+        self._hold(0.6, "close", gripper=0.0)
+        self.backend.before_lift()
+        T_up = forward_kinematics(self._q_cmd)
+        T_up[2, 3] += cfg.lift
+        self._move_line(T_up, "lift", cfg.approach_speed)
+        self._hold(0.3, "hold", gripper=0.0)
+        self._metrics()
+        self._check_collision("lift")
+        result.lifted = bool(self.backend.lifted(0.6 * cfg.lift))
+        raise _TrialEnd("grasped", "lifted the target" if result.lifted else "grasp executed, target not held")
+
+    def _check_collision(self, phase: str) -> None:
+        if self.backend.collided():
+            self.collision = True
+            raise _TrialEnd("collision", f"collision during {phase}")
+
+
+class _TrialEnd(Exception):
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason, self.message = reason, message
+
+
+def _obs_log(obs) -> dict:
+    return {"vector": obs.vector.tolist(), "step": obs.step, "q": obs.q.tolist(), "gripper": obs.gripper,
+            "tcp": obs.T_base_tcp[:3, 3].tolist(), "roi": None if obs.info.get("roi") is None else obs.info["roi"].to_dict()}
+
+
+def trial_log_path(config: TrialConfig, policy_name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    name = Path(policy_name).stem if ("/" in policy_name or policy_name.endswith((".pt", ".onnx"))) else policy_name
+    base = Path(config.out_dir) / f"{stamp}_{name}_{config.level}_s{config.seed}"
+    path, i = base.with_suffix(".mcap"), 1
+    while path.exists():
+        path, i = Path(f"{base}_{i}.mcap"), i + 1
+    return path
+
+
+def run_trial(config: TrialConfig, *, policy=None, progress=None, scene: dict | None = None,
+              backend=None) -> TrialResult:
+    """Run one trial; always leaves the arm stopped and the log closed. Ctrl-C re-raises after that."""
+    from gpdap.policy.baselines import make_policy
+    from gpdap.trial_backends import open_backend
+
+    wall0 = time.monotonic()
+    policy = policy if policy is not None else make_policy(config.policy)
+    pname = getattr(policy, "name", config.policy)
+    backend = backend or open_backend(config, scene)
+    result = TrialResult(policy=pname, level=config.level, seed=config.seed)
+    t0 = backend.clock.now()
+    path = trial_log_path(config, pname)
+    result.log = str(path)
+    log = TrialLogWriter(path)
+    runner = None
+    interrupted = False
+    try:
+        log.header(config={**config.to_dict(), "policy": pname}, scene=backend.scene, calibration=backend.calibration,
+                   t=t0)
+        runner = _Runner(config, backend, policy, log, progress)
+        runner.run(result)
+    except _TrialEnd as e:
+        result.reason, result.message = e.reason, e.message
+    except SafetyError as e:
+        result.reason, result.message = "safety", f"safety gate refused a command ({e.check}): {e}"
+    except (KinematicsError,) as e:
+        result.reason, result.message = "kinematics", str(e)
+    except PolicyError as e:
+        result.reason, result.message = "policy_error", str(e)
+    except DriverError as e:
+        result.reason, result.message = "driver", str(e)
+        if "collision" in str(e):
+            result.collision = True
+    except KeyboardInterrupt:
+        interrupted = True
+        result.reason, result.message = "interrupted", "Ctrl-C: the trial was stopped and the arm e-stopped"
+    finally:
+        t_end = backend.clock.now()
+        try:
+            backend.close()  # the arm is always left stopped
+        finally:
+            if runner is not None:
+                result.max_visibility = runner.max_vis
+                result.min_distance = None if not math.isfinite(runner.min_dist) else runner.min_dist
+                result.collision = result.collision or runner.collision
+            result.sim_time = float(t_end - t0)
+            result.wall_time = time.monotonic() - wall0
+            result.success = bool(result.max_visibility >= config.success_visibility and result.min_distance is not None
+                                  and result.min_distance <= config.success_distance and not result.collision)
+            if result.reason not in ("grasped", "step_limit", "no_target_grasp", "collision", ""):
+                log.event(t_end, result.reason, result.message, level="error")
+            log.outcome(t_end, result.to_dict())
+            log.close()
+    if interrupted:
+        raise KeyboardInterrupt
+    return result
