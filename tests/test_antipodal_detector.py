@@ -1,0 +1,137 @@
+"""The antipodal detector on synthetic box clouds built with numpy (camera frame, metres)."""
+import numpy as np
+import pytest
+
+from gpdap.errors import ConfigError
+from gpdap.kinematics.model import GRIPPER_STROKE
+from gpdap.perception.antipodal import AntipodalConfig, AntipodalDetector
+from gpdap.perception.grasps import GraspDetector, GraspGroup
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _box_points(size, center, yaw, spacing, faces):
+    """Points on the faces (subset of '+x -x +y -y +z') of a box, in the base frame."""
+    size = np.asarray(size, float)
+    out = []
+    for ax in range(3):
+        for sgn, name in ((1, "+"), (-1, "-")):
+            if name + "xyz"[ax] not in faces:
+                continue
+            o = [i for i in range(3) if i != ax]
+            u = np.arange(-size[o[0]] / 2, size[o[0]] / 2 + 1e-9, spacing)
+            v = np.arange(-size[o[1]] / 2, size[o[1]] / 2 + 1e-9, spacing)
+            U, V = np.meshgrid(u, v)
+            p = np.zeros((U.size, 3))
+            p[:, o[0]], p[:, o[1]], p[:, ax] = U.ravel(), V.ravel(), sgn * size[ax] / 2
+            out.append(p)
+    return np.concatenate(out) @ _rot_z(yaw).T + np.asarray(center)
+
+
+def _camera_pose(target, tilt_deg=35.0, dist=0.3):
+    """T_base_cam looking at target from above and behind (-x), tilted from the vertical."""
+    th = np.deg2rad(tilt_deg)
+    zc = np.array([np.sin(th), 0.0, -np.cos(th)])
+    xc = np.array([0.0, -1.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.stack([xc, np.cross(zc, xc), zc], axis=1)
+    T[:3, 3] = np.asarray(target) - dist * zc
+    return T
+
+
+def box_scene(boxes, spacing=0.003, table=0.3, seed=0, faces="+x -x +y -y +z"):
+    """(points in the camera frame, T_base_cam) for boxes (size, (x, y), yaw) on a table at z = 0."""
+    pts = []
+    for size, xy, yaw in boxes:
+        pts.append(_box_points(size, (xy[0], xy[1], size[2] / 2), yaw, spacing, faces))
+    g = np.arange(-table / 2, table / 2, spacing)
+    X, Y = np.meshgrid(g, g)
+    tab = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+    for size, xy, yaw in boxes:
+        local = (tab[:, :2] - xy) @ _rot_z(yaw)[:2, :2]
+        tab = tab[~((np.abs(local[:, 0]) < size[0] / 2) & (np.abs(local[:, 1]) < size[1] / 2))]
+    pts = np.concatenate(pts + [tab])
+    pts += np.random.default_rng(seed).normal(scale=0.0005, size=pts.shape)
+    T = _camera_pose((0.0, 0.0, 0.0))
+    T_cam_base = np.linalg.inv(T)
+    return pts @ T_cam_base[:3, :3].T + T_cam_base[:3, 3], T
+
+
+def _fingers_hit(points_base, grasps_base, shrink=0.004):
+    """Independent check: how many points lie inside each grasp's finger boxes (shrunk by ``shrink``)."""
+    cfg = AntipodalConfig()
+    hits = []
+    for R, t, w, d in zip(grasps_base.rotations, grasps_base.translations, grasps_base.widths, grasps_base.depths):
+        local = (points_base - t) @ R  # columns: approach, closing, height
+        x, y, z = local.T
+        inside = ((x > d - cfg.finger_length + shrink) & (x < d - shrink) & (np.abs(z) < cfg.finger_height / 2 - shrink)
+                  & (np.abs(y) > w / 2 + shrink) & (np.abs(y) < w / 2 + cfg.finger_thickness - shrink))
+        hits.append(int(inside.sum()))
+    return np.array(hits)
+
+
+def test_top_grasps_on_a_box_are_antipodal_across_a_face_pair():
+    size, yaw = (0.04, 0.09, 0.05), 0.4  # only the 40 mm pair fits the 70 mm stroke
+    pts, T = box_scene([(size, (0.0, 0.0), yaw)])
+    det = AntipodalDetector()
+    assert isinstance(det, GraspDetector)
+    g = det.detect(pts)
+    assert len(g) >= 2
+    assert np.all((g.scores >= 0) & (g.scores <= 1)) and np.all(np.diff(g.scores) <= 0)
+    assert np.all((g.widths > 0) & (g.widths <= GRIPPER_STROKE))
+    gb = g.transform(T)
+    R_box = _rot_z(yaw)
+    for R, t, w in zip(gb.rotations[:3], gb.translations[:3], gb.widths[:3]):
+        close_box = R_box.T @ R[:, 1]
+        assert abs(close_box[0]) > np.cos(np.deg2rad(12))  # across the +-x faces
+        assert abs(R[:, 0] @ R[:, 1]) < 1e-9
+        assert w == pytest.approx(size[0] + 2 * 0.008, abs=0.006)
+        assert np.all(np.abs(R_box.T @ (t - [0, 0, size[2] / 2])) <= np.array(size) / 2 + 0.006)  # on the box
+    assert _fingers_hit(pts @ T[:3, :3].T + T[:3, 3], gb).max() == 0
+
+
+def test_single_view_box_gives_a_top_down_grasp_across_the_narrow_side():
+    size, yaw = (0.035, 0.06, 0.06), -0.7
+    pts, T = box_scene([(size, (0.02, 0.0), yaw)], faces="+z -x")  # what one oblique view sees
+    g = AntipodalDetector().detect(pts).transform(T)
+    assert len(g) >= 1
+    R, t = g.rotations[0], g.translations[0]
+    assert R[2, 0] < -0.9  # approach points down
+    assert abs((_rot_z(yaw).T @ R[:, 1])[0]) > np.cos(np.deg2rad(12))
+    assert t[2] > size[2] - 0.01  # fingertips end above the table: depth < box height
+    assert t[2] - g.depths[0] > 0.0
+
+
+def test_collision_filter_rejects_fingers_through_neighbours():
+    # a 40 mm box with tall neighbours 10 mm away on both x sides: no finger fits the gaps
+    size = (0.04, 0.05, 0.05)
+    walls = [((0.02, 0.06, 0.07), (x, 0.0), 0.0) for x in (-0.04, 0.04)]
+    pts, T = box_scene([(size, (0.0, 0.0), 0.0)] + walls)
+    det = AntipodalDetector()
+    gb = det.detect(pts).transform(T)
+    pts_base = pts @ T[:3, :3].T + T[:3, 3]
+    assert _fingers_hit(pts_base, gb).max() == 0
+    on_middle = (np.abs(gb.translations[:, 0]) < 0.015) & (gb.translations[:, 2] > 0.03)
+    assert not np.any(on_middle & (np.abs(gb.rotations[:, 0, 1]) > 0.9))  # none closes along x there
+    # the same grasp across x, checked directly: free alone, blocked with the walls
+    lone, T1 = box_scene([(size, (0.0, 0.0), 0.0)])
+    R = np.stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]], axis=1)  # approach down, closing x
+    grasp = GraspGroup.from_parts([1.0], 0.056, R[None], [[0.0, 0.0, 0.05]], depths=0.02).transform(np.linalg.inv(T1))
+    assert det.collision_free(lone, grasp)[0]
+    assert not det.collision_free(pts, grasp)[0]
+
+
+def test_seedable_and_degenerate_inputs():
+    pts, _ = box_scene([((0.04, 0.05, 0.05), (0.0, 0.0), 0.2)])
+    a = AntipodalDetector(AntipodalConfig(seed=3)).detect(pts)
+    b = AntipodalDetector(AntipodalConfig(seed=3)).detect(pts)
+    np.testing.assert_array_equal(a.array, b.array)
+    assert len(AntipodalDetector().detect(np.zeros((0, 3)))) == 0
+    assert len(AntipodalDetector().detect(np.full((50, 3), np.nan))) == 0
+    with pytest.raises(ConfigError):
+        AntipodalConfig(depths=(0.1,))
+    with pytest.raises(ConfigError):
+        AntipodalConfig(stroke=0.2)
