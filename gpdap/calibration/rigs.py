@@ -1,0 +1,160 @@
+"""The two calibration rigs: the MuJoCo mock and the real PiPER + D405, both driven by ``PiperArm``.
+
+In the mock the arm is ``sim_mock.firmware.MockPiper`` on an in-process python-can ``virtual`` bus
+with a simulated clock, so the very driver that moves a real arm moves the mock one (no
+teleporting); the board is a textured plate in the scene and the camera is ``MockD405``.
+The mock knows the truth (``T_flange_cam``, ``T_base_board``) for the summary and the tests.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gpdap.calibration.board import BoardConfig
+from gpdap.calibration.session import NOMINAL_BOARD_CENTRE
+from gpdap.drivers.camera import RGBDFrame
+from gpdap.errors import ConfigError
+
+MOCK_BOARD_MARGIN = 0.01  # [m] white print margin around the squares
+MOCK_TEXTURE_PX_PER_M = 8000.0  # about 8 texels per mm: finer than the camera resolves at 15 cm
+_channels = itertools.count()
+
+
+def mount_from_xyz_rpy(x, y, z, roll, pitch, yaw) -> np.ndarray:
+    """``T_flange_cam`` from metres and degrees (roll-pitch-yaw about the fixed x, y, z axes)."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [roll, pitch, yaw], degrees=True).as_matrix()
+    T[:3, 3] = [x, y, z]
+    if np.linalg.norm(T[:3, 3]) > 0.3:
+        raise ConfigError(f"--mock-mount translation {np.linalg.norm(T[:3, 3]):.3f} m is farther than a wrist "
+                          f"camera can sit (0.3 m); give x y z in metres")
+    return T
+
+
+def mock_board_pose(board: BoardConfig, seed: int, centre=NOMINAL_BOARD_CENTRE, jitter: float = 0.02,
+                    yaw_jitter_deg: float = 8.0) -> np.ndarray:
+    """The mock's board (chessboard frame) in base: face up on the table, long side across, its
+    centre near ``centre`` with a seeded offset (so the survey has something to find)."""
+    rng = np.random.default_rng(seed + 7919)
+    yaw = np.deg2rad(90.0 + rng.uniform(-yaw_jitter_deg, yaw_jitter_deg))
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+    w, h = board.size
+    mid = np.array([centre[0], centre[1], 0.003]) + np.r_[rng.uniform(-jitter, jitter, 2), 0.0]
+    T[:3, 3] = mid - T[:3, :3] @ np.array([w / 2, h / 2, 0.0])
+    return T
+
+
+class MockRig:
+    """Mock world + MockPiper + PiperArm (simulated clock) + MockD405. Use as a context manager."""
+
+    def __init__(self, board: BoardConfig, T_flange_cam: np.ndarray | None = None, *, seed: int = 0,
+                 resolution=(848, 480), T_base_board: np.ndarray | None = None, settle_s: float = 0.1):
+        from sim_mock.camera import MockD405
+        from sim_mock.world import DEFAULT_T_FLANGE_CAM, BoardSpec, World
+
+        self.truth_T_flange_cam = np.array(DEFAULT_T_FLANGE_CAM if T_flange_cam is None else T_flange_cam, float)
+        self.truth_T_base_board = mock_board_pose(board, seed) if T_base_board is None else np.asarray(T_base_board)
+        self._tmp = tempfile.TemporaryDirectory(prefix="gpdap-calib-")
+        png = Path(self._tmp.name) / "board.png"
+        img, ppm, m_px = board.raster(MOCK_TEXTURE_PX_PER_M, MOCK_BOARD_MARGIN)
+        cv2.imwrite(str(png), img)
+        m = m_px / ppm  # [m]
+        T_png = self.truth_T_base_board.copy()  # the PNG's top-left corner is the margin's corner
+        T_png[:3, 3] -= T_png[:3, :3] @ np.array([m, m, 0.0])
+        size = (img.shape[1] / ppm, img.shape[0] / ppm)
+        self.world = World(T_flange_cam=self.truth_T_flange_cam, board=BoardSpec(str(png), size, T_png))
+        self.camera = MockD405(self.world, resolution=resolution, seed=seed)
+        self.intrinsics = self.camera.intrinsics
+        self.settle_s = settle_s
+        self._seed = seed
+        self.mock = None
+        self.arm = None
+
+    def __enter__(self) -> "MockRig":
+        from gpdap.drivers.piper import PiperArm
+        from sim_mock.firmware import MockPiper
+
+        channel = f"gpdap-calib-{os.getpid()}-{next(_channels)}"
+        self.mock = MockPiper(channel, interface="virtual", realtime=False, world=self.world, seed=self._seed)
+        self.mock.start()
+        self.arm = PiperArm(channel, interface="virtual", clock=self.mock.clock)
+        self.arm.connect()
+        self.arm.enable()
+        self.camera.connect()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.arm is not None:
+            try:
+                self.arm.disconnect()
+            finally:
+                self.arm = None
+        if self.mock is not None:
+            self.mock.stop()
+            self.mock = None
+        self.camera.disconnect()
+        self._tmp.cleanup()
+
+    # --- Rig --------------------------------------------------------------------------------------
+    def joints(self) -> np.ndarray:
+        return np.array(self.arm.state.q, dtype=float)
+
+    def move_to(self, q) -> None:
+        self.arm.move_to(np.asarray(q, dtype=float))
+        self.arm.wait(self.settle_s)  # simulated time: the mock settles, the driver reads the feedback
+
+    def frame(self) -> RGBDFrame:
+        return self.camera.read()
+
+
+class RealRig:
+    """The PiPER on CAN and the wrist D405 over USB."""
+
+    def __init__(self, channel: str = "can0", interface: str = "socketcan", settle_s: float = 0.5,
+                 enable: bool = True):
+        from gpdap.drivers.d405 import D405Camera
+        from gpdap.drivers.piper import PiperArm
+
+        self.arm = PiperArm(channel, interface=interface)
+        self.camera = D405Camera()
+        self.settle_s = settle_s
+        self._enable = enable
+        self.intrinsics = None
+
+    def __enter__(self) -> "RealRig":
+        self.arm.connect()
+        if self._enable:
+            self.arm.enable()
+        self.camera.connect()
+        self.intrinsics = self.camera.intrinsics
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if exc and exc[0] is not None and self._enable:
+                self.arm.stop()
+        finally:
+            self.arm.disconnect()
+            self.camera.disconnect()
+
+    def joints(self) -> np.ndarray:
+        return np.array(self.arm.state.q, dtype=float)
+
+    def move_to(self, q) -> None:
+        self.arm.move_to(np.asarray(q, dtype=float))
+        self.arm.wait(self.settle_s)
+
+    def frame(self) -> RGBDFrame:
+        self.camera.read()  # drop a frame that may have been exposed while moving
+        return self.camera.read()
