@@ -116,6 +116,17 @@ class MockPiper:
         self._cycle = 0
         self._t_next = None
 
+    def reset(self, q, gripper_width: float = GRIPPER_STROKE) -> None:
+        """Teleport the arm to ``q`` (6,) [rad] (``World.reset``) and hold it there: the firmware's
+        targets and set-points follow, so an enabled arm stays put. Latched e-stop/collision clear."""
+        with self.lock:
+            self.world.reset(q, gripper_width)
+            self.physics.sync()
+            self._target = self.physics.qpos()
+            self._gripper_target = float(gripper_width)
+            self._partial = [None, None, None]
+            self.estop = self.collision = self.over_limit_target = False
+
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> "MockPiper":
         if self._bus is not None:

@@ -94,6 +94,12 @@ class ArmPhysics:
         f = min(GRIPPER_FORCE, GRIPPER_N_PER_NM * max(0.0, float(effort_nm)))
         self.model.actuator_forcerange[self._act_g] = (-f, f)
 
+    def sync(self) -> None:
+        """Set-points to the current joint positions (after the World was reset)."""
+        self.sp = self._sp0 = self.qpos()
+        self._qd_sp[:] = 0.0
+        self._carry = 0.0
+
     def freeze(self) -> None:
         """Hold where the arm is now (collision reaction)."""
         self.sp = self._sp0 = self.qpos()

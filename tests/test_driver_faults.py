@@ -1,0 +1,160 @@
+"""Each fault knob of the mock gives the specified driver behaviour: streaming stops at once, a
+typed one-line error names the cause, and no joint target is sent after it."""
+from __future__ import annotations
+
+import _thread
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from gpdap.drivers import piper_protocol as pp
+from gpdap.drivers.piper import PiperArm
+from gpdap.errors import DriverInitError, DriverOperationError, DriverTimeoutError
+from gpdap.kinematics.model import READY_Q
+from gpdap.kinematics.trajectory import plan_joint_trajectory
+from sim_mock.firmware import MockPiper
+
+Q1 = READY_Q + np.array([0.9, -0.35, 0.45, 1.0, -0.5, 1.3])
+
+
+def _ch():
+    return f"fault-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def rig():
+    ch = _ch()
+    mock = MockPiper(ch, realtime=False).start()
+    arm = PiperArm(ch, "virtual", clock=mock.clock).connect()
+    arm.enable()
+    arm.move_to(READY_Q)
+    yield mock, arm
+    arm.disconnect()
+    mock.stop()
+
+
+def inject_at(mock, t_fault, **faults):
+    """Set fault knobs when simulated time reaches ``t_fault`` (deterministic)."""
+    def hook(t):
+        if t >= t_fault:
+            for k, v in faults.items():
+                setattr(mock.faults, k, v)
+    mock.clock.attach(hook)
+
+
+def after(mock, t0):
+    """Commands the mock received at or after t0: (joint-target cycles, e-stop seen, targets after the e-stop)."""
+    cmds = [(t, c) for t, c in mock.received if t >= t0]
+    t_stop = min((t for t, c in cmds if isinstance(c, pp.MotionCtrl1) and c.estop == pp.ESTOP), default=None)
+    n_joint = sum(1 for _, c in cmds if isinstance(c, pp.JointTarget) and c.pair == 2)
+    late = [c for t, c in cmds if isinstance(c, pp.JointTarget) and t_stop is not None and t > t_stop]
+    return n_joint, t_stop, late
+
+
+def stream_long(arm):
+    return plan_joint_trajectory(arm.state.q, Q1)
+
+
+def test_feedback_stop_trips_the_watchdog_within_50ms(rig):
+    mock, arm = rig
+    traj = stream_long(arm)
+    t_fault = arm.clock.now() + 0.3
+    inject_at(mock, t_fault, stop_feedback=True)
+    with pytest.raises(DriverTimeoutError, match="no joint feedback for .* ms") as e:
+        arm.stream(traj)
+    res = e.value.result
+    assert not res.completed and 0 < res.n_sent < len(traj.q)
+    detect = arm.clock.now() - t_fault
+    assert 0.05 <= detect <= 0.06
+    arm.wait(0.02)
+    n_joint, t_stop, late = after(mock, t_fault)
+    assert t_stop is not None and late == []
+    assert n_joint <= 12  # targets kept flowing only until the 50 ms watchdog tripped
+
+
+@pytest.mark.parametrize("faults, match", [
+    ({"arm_status": 7}, "collision"),
+    ({"err_code": 0x0400}, "J3 over angle limit"),
+    ({"bus_off": True}, "bus-off"),
+])
+def test_reported_faults_stop_streaming_at_once(rig, faults, match):
+    mock, arm = rig
+    traj = stream_long(arm)
+    t_fault = arm.clock.now() + 0.2
+    inject_at(mock, t_fault, **faults)
+    with pytest.raises(DriverOperationError, match=match):
+        arm.stream(traj)
+    assert arm.clock.now() - t_fault <= 0.0101  # detected in the next cycle's feedback
+    arm.wait(0.02)
+    n_joint, t_stop, late = after(mock, t_fault)
+    assert n_joint <= 2 and late == []
+    if not faults.get("bus_off"):
+        assert t_stop is not None  # the damped stop went out (a bus-off mock hears nothing)
+
+
+def test_dropped_frames_below_the_watchdog_are_tolerated(rig):
+    mock, arm = rig
+    mock.faults.drop_fraction = 0.3
+    res = arm.stream(stream_long(arm))
+    assert res.completed
+    assert np.rad2deg(np.abs(res.q_fb[-1] - res.q_cmd[-1]).max()) < 1.0
+
+
+def test_latency_shows_as_feedback_lag(rig):
+    mock, arm = rig
+    mock.faults.latency = 0.02
+    arm.wait(0.05)
+    traj = stream_long(arm)
+    res = arm.stream(traj)
+    assert res.completed
+    # feedback now answers the target sent ~5 cycles earlier (20 ms + one cycle), not the last one
+    lag = [np.abs(res.q_fb[k + 1:] - res.q_cmd[:-(k + 1)]).max() for k in range(8)]
+    assert int(np.argmin(lag)) in (4, 5) and lag[0] > 3 * min(lag)
+
+
+def test_a_motor_that_refuses_to_enable_is_named():
+    ch = _ch()
+    with MockPiper(ch, realtime=False) as mock:
+        mock.faults.refuse_enable = 3
+        with PiperArm(ch, "virtual", clock=mock.clock) as arm:
+            with pytest.raises(DriverInitError, match=r"motor J3 \(status 0x00\) did not enable after \d+ tries"):
+                arm.enable()
+            assert arm.state.motor_enabled == (True, True, False, True, True, True)
+
+
+def test_connect_errors_name_the_cause():
+    ch = _ch()
+    with pytest.raises(DriverTimeoutError, match="no CAN frames"):
+        PiperArm(ch, "virtual", connect_timeout=0.2).connect()
+    with MockPiper(ch, realtime=False) as mock:
+        mock.faults.leader_mode = True
+        with pytest.raises(DriverInitError, match="no joint feedback.*leader"):
+            PiperArm(ch, "virtual", clock=mock.clock, connect_timeout=0.2).connect()
+    with pytest.raises(DriverInitError, match="not found"):
+        PiperArm("gpdapnosuchcan9", "socketcan").connect()
+    with pytest.raises(DriverInitError, match="cannot open the nosuchbus bus"):
+        PiperArm(ch, "nosuchbus").connect()
+
+
+def test_ctrl_c_during_a_realtime_stream_stops_the_arm():
+    ch = _ch()
+    with MockPiper(ch, realtime=True, enabled=True) as mock:
+        arm = PiperArm(ch, "virtual").connect()
+        try:
+            arm.enable()
+            traj = plan_joint_trajectory(arm.state.q, READY_Q)
+            timer = threading.Timer(0.25, _thread.interrupt_main)
+            t0 = time.monotonic()
+            timer.start()
+            with pytest.raises(KeyboardInterrupt):
+                arm.stream(traj)
+            assert time.monotonic() - t0 < 0.5
+            time.sleep(0.05)
+            assert mock.estop and mock.arm_status() == 1
+            n_joint, t_stop, late = after(mock, 0.0)
+            assert t_stop is not None and late == [] and 0 < n_joint < len(traj.q)
+        finally:
+            arm.disconnect()

@@ -1,0 +1,119 @@
+"""PiperArm against the mock on the simulated clock: connect, enable, stream, stop -- real frames
+over a python-can virtual bus, decoded by the same code that talks to a real arm."""
+from __future__ import annotations
+
+import uuid
+
+import numpy as np
+import pytest
+
+from gpdap.drivers import piper_protocol as pp
+from gpdap.drivers.piper import PiperArm
+from gpdap.errors import DriverOperationError, SafetyError
+from gpdap.kinematics.model import JOINT_UPPER, READY_Q
+from gpdap.kinematics.trajectory import plan_joint_trajectory
+from sim_mock.firmware import MockPiper
+
+
+@pytest.fixture
+def rig():
+    ch = f"test-{uuid.uuid4().hex[:8]}"
+    mock = MockPiper(ch, realtime=False).start()
+    arm = PiperArm(ch, "virtual", clock=mock.clock).connect()
+    yield mock, arm
+    arm.disconnect()
+    mock.stop()
+
+
+def joint_targets(mock):
+    return [(t, c) for t, c in mock.received if isinstance(c, pp.JointTarget)]
+
+
+def test_connect_reads_state_and_firmware(rig):
+    mock, arm = rig
+    st = arm.state
+    assert st.firmware == "S-V1.6-3"
+    assert not st.all_enabled and st.ctrl_mode == 0
+    np.testing.assert_allclose(st.q, mock.physics.qpos(), atol=2e-5)  # 0.001 deg wire resolution
+    assert {0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, 0x251, 0x261}.issubset(arm.frame_counts())
+
+
+def test_enable_stream_tracks_within_one_degree_and_records_what_was_sent(rig):
+    mock, arm = rig
+    arm.enable()
+    st = arm.state
+    assert st.all_enabled and st.gripper_enabled and mock.physics.enabled.all()
+    arm.move_to(READY_Q)
+    q1 = READY_Q + np.array([0.9, -0.35, 0.45, 1.0, -0.5, 1.3])
+    traj = plan_joint_trajectory(arm.state.q, q1)
+    res = arm.stream(traj)
+    assert res.completed and res.n_sent == len(traj.q)
+    np.testing.assert_allclose(res.q_cmd, traj.q, atol=1e-12)  # the gate passes, never clips
+    err = np.abs(res.q_fb[1:] - res.q_cmd[:-1])  # feedback of cycle k+1 answers target k
+    assert np.rad2deg(err.max()) < 1.0
+    assert res.stats.missed == 0 and abs(res.stats.rate_hz - 200.0) < 1e-6
+    st = arm.wait(0.3)
+    np.testing.assert_allclose(st.q, q1, atol=np.deg2rad(0.1))
+    assert st.motion_status == 0 and st.ok
+    # every target arrived at the mock, in order, as sent
+    got = np.array([[c.first, c.second] for _, c in joint_targets(mock)][-3 * len(traj.q):]).reshape(-1, 6)
+    np.testing.assert_allclose(got, res.q_cmd, atol=np.deg2rad(0.0005) + 1e-12)
+
+
+def test_gripper_and_stop(rig):
+    mock, arm = rig
+    arm.enable()
+    assert arm.gripper(0.02, 2.0) == 0.02
+    st = arm.wait(0.6)
+    assert abs(st.gripper_width - 0.02) < 1e-3
+    with pytest.raises(SafetyError):
+        arm.gripper(0.09)
+    arm.move_to(READY_Q)
+    arm.stop()
+    st = arm.wait(0.05)
+    assert st.arm_status == 1  # e-stop
+    q0 = st.q
+    st = arm.wait(0.5)
+    sag = np.abs(st.q - q0).max()
+    assert 0 < sag < np.deg2rad(5)  # the damped stop sinks, slowly
+    with pytest.raises(DriverOperationError, match="e-stop"):
+        arm.enable()
+
+
+def test_context_manager_leaves_the_arm_stopped():
+    ch = f"test-{uuid.uuid4().hex[:8]}"
+    with MockPiper(ch, realtime=False) as mock:
+        with PiperArm(ch, "virtual", clock=mock.clock) as arm:
+            arm.enable()
+            with pytest.raises(RuntimeError, match="boom"):
+                with arm:  # nested use is a no-op connect; its exit still stops
+                    raise RuntimeError("boom")
+            assert not arm.is_connected
+        mock.clock.sleep(0.01)
+        assert mock.estop and mock.arm_status() == 1
+
+
+def test_safety_gate_refuses_before_anything_is_sent(rig):
+    mock, arm = rig
+    arm.enable()
+    arm.move_to(READY_Q)
+    arm.wait(0.01)
+    n0 = len(joint_targets(mock))
+    bad = np.tile(READY_Q, (50, 1))
+    bad[25:, 3] = JOINT_UPPER[3] + 0.2  # a jump beyond the J4 limit half-way
+    with pytest.raises(SafetyError) as e:
+        arm.stream(bad)
+    assert e.value.joint == 3
+    arm.wait(0.05)
+    assert len(joint_targets(mock)) == n0 and not mock.estop
+
+
+def test_disable_warns_and_the_arm_falls(rig):
+    mock, arm = rig
+    arm.enable()
+    arm.move_to(READY_Q)
+    with pytest.warns(RuntimeWarning, match="DROPS"):
+        arm.disable()
+    st = arm.wait(0.3)
+    assert not any(st.motor_enabled)
+    assert np.abs(st.q - READY_Q).max() > np.deg2rad(10)  # it dropped

@@ -1,0 +1,143 @@
+"""The mock firmware on its own: modes, speed percentage, limits, collisions, queries -- driven with
+raw frames over a virtual bus, the way any CAN client would."""
+from __future__ import annotations
+
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from gpdap.drivers import piper_protocol as pp
+from gpdap.drivers.piper import PiperArm
+from gpdap.errors import DriverOperationError
+from gpdap.kinematics.model import JOINT_MAX_VELOCITY, JOINT_UPPER, READY_Q
+from gpdap.kinematics.trajectory import plan_joint_trajectory
+from sim_mock.firmware import MockPiper
+from sim_mock.world import BoxSpec, World
+
+
+class Client:
+    """A bare CAN client on the mock's channel (simulated clock)."""
+
+    def __init__(self, mock):
+        self.mock, self.bus = mock, can.Bus(channel=mock.channel, interface="virtual")
+        self.frames: list = []
+
+    def send(self, *msgs):
+        for m in msgs:
+            for x in (m if isinstance(m, list) else [m]):
+                self.bus.send(x)
+
+    def run(self, seconds):
+        self.mock.clock.sleep(seconds)
+        while (m := self.bus.recv(0)) is not None:
+            self.frames.append(pp.decode(m))
+
+    def last(self, cls, n=1):
+        got = [f for f in self.frames if isinstance(f, cls)]
+        return got[-n:] if n > 1 else got[-1]
+
+    def q(self):
+        j = self.last(pp.JointFeedback, 3)
+        return np.array([v for f in sorted(j, key=lambda f: f.pair) for v in (f.first, f.second)])
+
+
+@pytest.fixture
+def client():
+    mock = MockPiper(f"fw-{uuid.uuid4().hex[:8]}", realtime=False, enabled=True).start()
+    mock.reset(READY_Q)
+    c = Client(mock)
+    yield c
+    c.bus.shutdown()
+    mock.stop()
+
+
+def test_feedback_rates_match_the_real_arm(client):
+    client.run(1.0)
+    ids = [f for f in client.frames]
+    n = {cls: sum(isinstance(f, cls) for f in ids) for cls in (pp.ArmStatus, pp.JointFeedback, pp.MotorHighSpeed, pp.MotorLowSpeed)}
+    assert abs(n[pp.ArmStatus] - 200) <= 1 and abs(n[pp.JointFeedback] - 600) <= 3
+    assert abs(n[pp.MotorHighSpeed] - 1200) <= 6 and abs(n[pp.MotorLowSpeed] - 240) <= 6
+    assert 2990 <= len(ids) <= 3090  # about 3,040 frames/s
+
+
+def test_speed_percentage_limits_joint_speed(client):
+    client.send(pp.encode_mode(speed_percent=10))
+    target = READY_Q.copy()
+    target[0] += 1.0
+    for _ in range(100):
+        client.send(pp.encode_joint_command(target))
+        client.run(0.005)
+    qd = client.last(pp.MotorHighSpeed, 6)[0].speed
+    assert 0.09 * JOINT_MAX_VELOCITY[0] < qd <= 0.1 * JOINT_MAX_VELOCITY[0] * 1.02
+
+
+def test_joint_targets_move_the_arm_only_in_can_mode_move_j(client):
+    target = READY_Q + np.array([0.3, 0, 0, 0, 0, 0])
+    client.send(pp.encode_mode(move_mode=0), pp.encode_joint_command(target))  # MOVE P: ignored
+    client.run(0.5)
+    assert abs(client.q()[0] - READY_Q[0]) < 1e-3
+    client.send(pp.encode_mode(ctrl_mode=0), pp.encode_joint_command(target))  # standby: ignored
+    client.run(0.5)
+    assert abs(client.q()[0] - READY_Q[0]) < 1e-3
+    client.send(pp.encode_mode(), pp.encode_joint_command(target))
+    client.run(0.8)
+    assert abs(client.q()[0] - target[0]) < 1e-3
+    assert client.last(pp.ArmStatus).move_mode == 1 and client.last(pp.ArmStatus).ctrl_mode == 1
+
+
+def test_target_over_limit_is_refused_and_reported(client):
+    bad = READY_Q.copy()
+    bad[4] = JOINT_UPPER[4] + 0.1
+    client.send(pp.encode_mode(), pp.encode_joint_command(bad))
+    client.run(0.3)
+    assert client.last(pp.ArmStatus).arm_status == 4
+    assert abs(client.q()[4] - READY_Q[4]) < 1e-3
+    client.send(pp.encode_joint_command(READY_Q))
+    client.run(0.02)
+    assert client.last(pp.ArmStatus).arm_status == 0
+
+
+def test_resume_cuts_power_and_clears_the_estop(client):
+    client.send(pp.encode_estop())
+    client.run(0.1)
+    assert client.last(pp.ArmStatus).arm_status == 1
+    assert all(f.enabled for f in client.last(pp.MotorLowSpeed, 6))
+    client.send(pp.encode_resume())
+    client.run(0.4)
+    st = client.last(pp.ArmStatus)
+    assert st.arm_status == 0 and st.ctrl_mode == 0
+    assert not any(f.enabled for f in client.last(pp.MotorLowSpeed, 6))
+    assert np.abs(client.q() - READY_Q).max() > np.deg2rad(10)  # it dropped
+
+
+def test_queries_and_collision_level_config(client):
+    client.send(pp.encode_limit_query(2, 1), pp.encode_limit_query(5, 2), pp.encode_param_query(2),
+                pp.encode_collision_config([1, 2, 3, 4, 5, 6]))
+    client.run(0.01)
+    lim = client.last(pp.MotorLimits)
+    assert lim.motor == 2 and abs(lim.max_angle - JOINT_UPPER[1]) < 2e-3
+    assert client.last(pp.MotorMaxAcc).motor == 5
+    assert client.last(pp.CollisionLevels).levels == (4,) * 6  # answered before the new levels arrived
+    assert client.last(pp.SetAck).command == 0x7A
+    client.send(pp.encode_param_query(2))
+    client.run(0.01)
+    assert client.last(pp.CollisionLevels).levels == (1, 2, 3, 4, 5, 6)
+
+
+def test_collision_with_a_box_is_reported_and_stops_the_driver():
+    box = BoxSpec("pillar", center=(0.29, 0.13, 0.2), size=(0.06, 0.06, 0.4), mass=20.0)
+    ch = f"fw-{uuid.uuid4().hex[:8]}"
+    with MockPiper(ch, realtime=False, world=World(boxes=(box,))) as mock:
+        mock.reset(READY_Q)
+        with PiperArm(ch, "virtual", clock=mock.clock) as arm:
+            arm.enable()
+            traj = plan_joint_trajectory(arm.state.q, READY_Q + np.array([0.8, 0, 0, 0, 0, 0]))
+            with pytest.raises(DriverOperationError, match="collision") as e:
+                arm.stream(traj)  # the gate knows no obstacles here; the firmware's protection trips
+            assert 20 < e.value.result.n_sent < len(traj.q)  # mid-way, where the pillar stands
+            st = arm.state
+            assert st.arm_status in (7, 1)  # collision, then the driver's damped stop
+            assert any(s & 0x10 for s in st.motor_status) or st.arm_status == 1
+            assert mock.collision
