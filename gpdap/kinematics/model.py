@@ -85,7 +85,7 @@ def link_shapes(tcp_offset: float = TCP_OFFSET) -> list[Capsule | Box]:
     to mid stroke is covered by the palm box plus finger boxes; see :func:`finger_boxes`)."""
     return [
         Capsule("base", (0.0, 0.0, 0.0), (0.0, 0.0, 0.06), 0.055),
-        Capsule("link1", (0.0, 0.0, -0.02), (0.0, 0.0, 0.03), 0.05),
+        Capsule("link1", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0), 0.045),
         # upper arm: joint 2 -> joint 3 along x of link 2 (a2 = 285 mm)
         Capsule("link2", (0.07, 0.0, 0.0), (0.255, 0.0, 0.0), 0.04),
         # forearm: joint 3 -> wrist along -y of link 3 (d4 = 251 mm, a3 = -22 mm)
