@@ -198,7 +198,7 @@ def _place_target_random(rng, size, cfg: ResetConfig) -> SceneBox:
 def _cone_candidate(rng, cam: np.ndarray, target: SceneBox, size, name, rgba) -> SceneBox | None:
     """Rule 2: an obstacle whose top face (z = h) the camera-to-target ray crosses."""
     h = size[2]
-    zt = float(rng.uniform(0.2, 0.8)) * min(target.size[2], 0.9 * h)  # aim point low on the target
+    zt = float(rng.uniform(0.1, 0.6)) * min(target.size[2], 0.9 * h)  # aim point low on the target
     aim = np.array([target.center[0], target.center[1], zt])
     s = (cam[2] - h) / (cam[2] - zt)  # where the ray crosses z = h
     if not 0.0 < s < 1.0:
@@ -208,7 +208,7 @@ def _cone_candidate(rng, cam: np.ndarray, target: SceneBox, size, name, rgba) ->
     u /= max(np.linalg.norm(u), 1e-9)
     v = np.array([-u[1], u[0]])
     r_cone = s * 0.5 * float(np.linalg.norm(target.size))  # the cone's radius on the plane
-    along = float(rng.uniform(-0.2, 0.8)) * 0.5 * min(size[0], size[1])
+    along = float(rng.uniform(-0.8, 0.5)) * 0.5 * min(size[0], size[1])
     lateral = float(rng.uniform(-1.0, 1.0)) * r_cone
     xy = p[:2] + along * u + lateral * v
     return SceneBox(name, (float(xy[0]), float(xy[1]), 0.5 * h), size, float(rng.uniform(-np.pi, np.pi)), rgba)

@@ -131,10 +131,10 @@ class BoardSpec:
 
 
 def _box_xml(b: BoxSpec) -> str:
-    c = " ".join(f"{v:.6g}" for v in b.center)
-    h = " ".join(f"{v / 2:.6g}" for v in b.size)
+    c = _f(b.center)
+    h = _f(np.asarray(b.size, dtype=float) / 2)
     rgba = " ".join(f"{v:.3g}" for v in b.rgba)
-    return (f'<body name="{b.name}" pos="{c}" euler="0 0 {b.yaw:.6g}"><freejoint name="{b.name}_free"/>'
+    return (f'<body name="{b.name}" pos="{c}" euler="0 0 {b.yaw:.9g}"><freejoint name="{b.name}_free"/>'
             f'<geom name="{b.name}" type="box" size="{h}" rgba="{rgba}" mass="{b.mass:.6g}" '
             f'friction="1.0 0.02 0.001" condim="4"/></body>')
 

@@ -1,0 +1,81 @@
+"""Metrics: grasp-and-lift on an isolated box, collision, proximity, visibility."""
+import numpy as np
+import pytest
+
+from gpdap.errors import ConfigError
+from gpdap.kinematics import READY_Q, forward_kinematics
+from sim_mock.metrics import collision, grasp_and_lift, is_lifted, proximity, visibility
+from sim_mock.reset import grasp_candidates
+from sim_mock.world import BoxSpec, World
+
+BOX = BoxSpec("target", (0.40, 0.0, 0.02), (0.04, 0.04, 0.04), rgba=(0.9, 0.1, 0.1, 1.0))
+
+
+def _world(*extra):
+    w = World((BOX,) + extra, target="target")
+    w.reset(READY_Q)
+    return w
+
+
+def _grasp(dx=0.0, dy=0.0):
+    T = grasp_candidates(BOX.center, BOX.size, BOX.yaw)[3].copy()  # 45 deg tilted, closing along y
+    T[:3, 3] += [dx, dy, 0.0]
+    return T
+
+
+def test_good_grasp_lifts_the_box():
+    w = _world()
+    r = grasp_and_lift(w, _grasp(), 0.04)
+    assert r.success and r.reason == "lifted", r
+    assert 0.03 < r.rise < 0.055 and r.finger_contacts == (True, True) and not r.collided
+    assert 0.0 < w.gripper_width() < 0.04  # fingers stopped on the box
+    assert is_lifted(w, z_before=BOX.center[2])
+
+
+def test_missed_grasp_fails():
+    w = _world()
+    r = grasp_and_lift(w, _grasp(dy=0.08), 0.04)
+    assert not r.success and r.reason == "missed" and r.rise < 0.005
+    assert not is_lifted(w, z_before=BOX.center[2])
+
+
+def test_unreachable_grasp_reports_ik_failure():
+    T = _grasp()
+    T[:3, 3] = [1.2, 0.0, 0.02]
+    r = grasp_and_lift(_world(), T, 0.04)
+    assert not r.success and r.reason == "ik_failed" and r.q_grasp is None
+    with pytest.raises(ConfigError, match="width"):
+        grasp_and_lift(_world(), _grasp(), 0.2)
+
+
+def test_collision_with_obstacle_and_table():
+    obstacle = BoxSpec("obstacle_0", (0.3, 0.0, 0.1), (0.1, 0.1, 0.2))
+    w = _world(obstacle)
+    assert not collision(w).collided
+    # drive the TCP into the obstacle's top
+    T = forward_kinematics(READY_Q)
+    from gpdap.kinematics import solve_ik
+
+    T[:3, 3] = [0.3, 0.0, 0.19]
+    w.teleport_arm(solve_ik(T, READY_Q).q)
+    c = collision(w)
+    assert c.collided and all(p[1] == "obstacle_0" for p in c.pairs)
+    # touching the target is not a collision
+    w2 = _world()
+    T[:3, 3] = [0.40, 0.0, 0.035]
+    w2.teleport_arm(solve_ik(T, READY_Q).q)
+    assert all(p[1] != "target" for p in collision(w2).pairs)
+
+
+def test_proximity_and_visibility():
+    w = _world()
+    assert abs(proximity(w) - np.linalg.norm(w.tcp_pose()[:3, 3] - np.array(BOX.center))) < 1e-9
+    v = visibility(w)
+    assert v.fraction == 1.0 and v.alone_px > 1000
+    # a tall box between the camera and the target hides most of it
+    wall = BoxSpec("wall", (0.37, 0.0, 0.1), (0.03, 0.2, 0.2))
+    assert visibility(_world(wall)).fraction < 0.2
+    # target out of view: 0
+    far = World((BoxSpec("target", (0.3, 0.5, 0.02), (0.04, 0.04, 0.04)),), target="target")
+    far.reset(READY_Q)
+    assert visibility(far).fraction == 0.0

@@ -1,0 +1,101 @@
+"""The reset module: determinism, no overlaps, reachable targets, JSON, occlusion above random."""
+import json
+
+import numpy as np
+import pytest
+
+from gpdap.errors import ConfigError
+from gpdap.kinematics import solve_ik
+from sim_mock.metrics import initial_visibility
+from sim_mock.reset import LEVELS, grasp_candidates, generate_scene
+from sim_mock.scene_spec import SceneSpec, box_overlap
+
+
+def test_deterministic_per_seed_and_varied_across_seeds():
+    a, b = generate_scene("hard", 7), generate_scene("hard", 7)
+    assert json.dumps(a.to_dict()) == json.dumps(b.to_dict())
+    c = generate_scene("hard", 8)
+    assert a.target.center != c.target.center
+    assert generate_scene("hard", 7, "random").target.center != a.target.center
+
+
+@pytest.mark.parametrize("placement", ["reset", "random"])
+def test_counts_no_overlaps_reachable(placement):
+    for level, n in LEVELS.items():
+        for seed in range(6):
+            s = generate_scene(level, seed, placement)
+            assert len(s.obstacles) == n
+            boxes = s.boxes
+            for i in range(len(boxes)):
+                assert abs(boxes[i].center[2] - boxes[i].size[2] / 2) < 1e-12  # resting on the table
+                for j in range(i + 1, len(boxes)):
+                    assert not box_overlap(boxes[i], boxes[j], 0.0), (level, seed, boxes[i].name, boxes[j].name)
+            t = s.target
+            assert max(t.size[:2]) < 0.07  # graspable by the 70 mm stroke
+            assert any(solve_ik(T, s.initial_q).success for T in grasp_candidates(t.center, t.size, t.yaw))
+
+
+def test_box_overlap_detects_and_clears():
+    from sim_mock.scene_spec import SceneBox
+
+    a = SceneBox("a", (0.0, 0.0, 0.02), (0.04, 0.04, 0.04))
+    assert box_overlap(a, SceneBox("b", (0.035, 0.0, 0.02), (0.04, 0.04, 0.04)))
+    assert not box_overlap(a, SceneBox("b", (0.045, 0.0, 0.02), (0.04, 0.04, 0.04)))
+    assert box_overlap(a, SceneBox("b", (0.045, 0.0, 0.02), (0.04, 0.04, 0.04)), gap=0.01)
+    assert box_overlap(a, SceneBox("b", (0.046, 0.0, 0.02), (0.04, 0.04, 0.04), yaw=np.pi / 4))
+
+
+def test_target_is_farthest_in_region():
+    """Rule 1: reset targets lie farther from the base than random ones, near the region's far side."""
+    r = [np.hypot(*generate_scene("none", s).target.center[:2]) for s in range(10)]
+    q = [np.hypot(*generate_scene("none", s, "random").target.center[:2]) for s in range(10)]
+    assert np.mean(r) > np.mean(q) + 0.03
+    assert min(r) > 0.58
+
+
+def test_first_obstacle_cuts_the_line_of_sight():
+    """Rule 2: the camera-to-target ray passes through the first obstacle's footprint below its top."""
+    hits = 0
+    for seed in range(10):
+        s = generate_scene("simple", seed)
+        cam = s.T_base_cam[:3, 3]
+        t = np.array(s.target.center)
+        o = s.obstacles[0]
+        fp = o.footprint()
+        for f, zt in ((f, zt) for zt in (0.1, 0.3, 0.5) for f in np.linspace(0, 1, 200)):
+            p = cam + f * (np.array([t[0], t[1], zt * s.target.size[2]]) - cam)
+            local = p[:2] - o.center[:2]
+            c, sn = np.cos(o.yaw), np.sin(o.yaw)
+            lx, ly = c * local[0] + sn * local[1], -sn * local[0] + c * local[1]
+            if abs(lx) <= o.size[0] / 2 and abs(ly) <= o.size[1] / 2 and p[2] <= o.size[2]:
+                hits += 1
+                break
+        assert fp.shape == (4, 2)
+    assert hits >= 8
+
+
+def test_json_round_trip_and_errors():
+    s = generate_scene("medium", 4)
+    d = json.loads(json.dumps(s.to_dict()))
+    assert set(d) >= {"target", "obstacles", "initial_q", "camera", "level", "seed", "placement"}
+    assert set(d["camera"]["intrinsics"]) >= {"fx", "fy", "cx", "cy", "width", "height"}
+    assert np.array(d["camera"]["T_base_cam"]).shape == (4, 4) and len(d["initial_q"]) == 6
+    s2 = SceneSpec.from_dict(d)
+    assert s2 == s and np.allclose(s2.T_base_cam, s.T_base_cam)
+    with pytest.raises(ConfigError, match="none, simple, medium, hard"):
+        generate_scene("extreme", 0)
+    with pytest.raises(ConfigError, match="reset, random"):
+        generate_scene("hard", 0, "clever")
+    with pytest.raises(ConfigError, match="scene JSON"):
+        SceneSpec.from_dict({"level": "hard"})
+
+
+def test_occlusion_rate_reset_above_random():
+    """Fraction of scenes whose target is < 80 % visible from the initial view (paper Fig. 3)."""
+    n = 10
+    for level in ("simple", "medium", "hard"):
+        occ = {p: np.mean([initial_visibility(generate_scene(level, s, p)).fraction < 0.8 for s in range(n)])
+               for p in ("reset", "random")}
+        assert occ["reset"] >= 0.6 and occ["reset"] > occ["random"] + 0.3, (level, occ)
+    # with no obstacles the target is in full view either way
+    assert all(initial_visibility(generate_scene("none", s, p)).fraction > 0.95 for s in range(3) for p in ("reset", "random"))
