@@ -15,7 +15,8 @@ distance squared: ``subpixel / (f * baseline)`` = 0.08 px / (446.8 px * 0.018 m)
 i.e. 0.4 mm at 20 cm, 2.5 mm at 50 cm), then is quantised to the device depth scale
 (0.1 mm) and set invalid (0) below ``min_range`` (7 cm) and beyond ``max_range`` (50 cm) and
 where nothing was drawn. Colour gets Gaussian pixel noise of ``rgb_sigma`` grey levels. The RNG
-is ``numpy.random.default_rng(seed)``, so a seed repeats a run exactly.
+is ``numpy.random.default_rng(seed)``, so a seed repeats a run exactly; per frame the normals
+are a random window of a bank drawn once per camera (see ``MockD405._noise``).
 
 Timestamps are the world's simulated time [s] (the mock runs on a simulated clock), so
 ``read_latest(max_age)`` never refuses a frame: each read renders the world's current state.
@@ -77,6 +78,7 @@ class MockD405(Camera):
         self.noise = bool(noise)
         self.sensor = model or DepthNoise()
         self._rng = np.random.default_rng(seed)
+        self._banks: dict[str, np.ndarray] = {}
         self._connected = False
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -123,15 +125,26 @@ class MockD405(Camera):
         out[(depth < s.min_range) | (depth > s.max_range)] = 0.0
         return out.astype(np.float32)
 
+    def _noise(self, kind: str, n: int, dtype, scale: float = 1.0) -> np.ndarray:
+        """n standard-normal samples: a random window of a bank drawn once per camera (drawing
+        fresh normals for every pixel costs ~30 ms a frame; a window of a 4x longer bank at a
+        seeded random offset keeps frames independent enough for a mock and costs ~1 ms)."""
+        bank = self._banks.get(kind)
+        if bank is None or bank.size < 4 * n:
+            bank = self._rng.standard_normal(4 * n, dtype=np.float32) * scale
+            self._banks[kind] = bank = (np.rint(bank) if np.issubdtype(dtype, np.integer) else bank).astype(dtype)
+        o = int(self._rng.integers(0, bank.size - n + 1))
+        return bank[o:o + n]
+
     def _apply_noise(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.sensor
         valid = depth > 0  # (H, W)
-        z = depth.astype(np.float64)
-        z = z + self._rng.standard_normal(z.shape) * (s.sigma_coeff * z * z)
-        z[~valid] = 0.0
+        z = depth  # float32 [m]
+        z = z + self._noise("depth", z.size, np.float32).reshape(z.shape) * (s.sigma_coeff * z * z)
         out = self._apply_range(z)
         out[~valid] = 0.0
         if s.rgb_sigma > 0:
-            noisy = rgb.astype(np.float32) + self._rng.standard_normal(rgb.shape, dtype=np.float32) * s.rgb_sigma
-            rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+            noisy = rgb.astype(np.int16)
+            noisy += self._noise("rgb", rgb.size, np.int16, s.rgb_sigma).reshape(rgb.shape)
+            rgb = np.clip(noisy, 0, 255, out=noisy).astype(np.uint8)
         return rgb, out
