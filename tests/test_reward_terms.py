@@ -77,3 +77,20 @@ def test_config_validation():
         RewardConfig(success_bonus=math.nan)
     with pytest.raises(ConfigError):
         step_reward(0, 10, grasp_score=1.5, p_tcp=[0, 0, 0], p_target=[0, 0, 0])
+
+
+def test_hold_to_end_makes_an_early_trigger_worth_a_held_episode():
+    T, gs, p, tgt = 10, 0.3, [0, 0, 0], [0, 0, 0.2]
+    # trigger at t = 6: this step's eq. 3 plus eq. 3 of the held state for t = 7, 8, 9
+    want = sum(time_weight(k, T) * gs + (1 - time_weight(k, T)) * -0.2 for k in range(6, 10))
+    r = step_reward(6, T, grasp_score=gs, p_tcp=p, p_target=tgt, terminal=True, success=False)
+    assert r.total == pytest.approx(want)
+    off = step_reward(6, T, grasp_score=gs, p_tcp=p, p_target=tgt, terminal=True,
+                      config=RewardConfig(hold_to_end=False))
+    assert off.total == pytest.approx(time_weight(6, T) * gs + (1 - time_weight(6, T)) * -0.2)
+    # the last step adds nothing; a collision gets the held rewards AND its penalty (no escape)
+    last = step_reward(T - 1, T, grasp_score=gs, p_tcp=p, p_target=tgt, terminal=True)
+    assert last.terminal == pytest.approx(0.0)
+    col = step_reward(3, T, grasp_score=gs, p_tcp=p, p_target=tgt, terminal=True, collided=True)
+    held = sum(time_weight(k, T) * gs + (1 - time_weight(k, T)) * -0.2 for k in range(4, 10))
+    assert col.terminal == pytest.approx(held - RewardConfig().collision_penalty)

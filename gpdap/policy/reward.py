@@ -20,7 +20,13 @@ collision as a failed trial; the values below are this project's choice):
 * ``refusal_penalty``: subtracted when IK cannot reach the commanded TCP pose or the safety gate
   refuses the step (the arm holds; the episode goes on);
 * ``success_bonus``: added at the terminal step when the grasp there lifted the target;
-* ``failure_penalty``: subtracted at the terminal step when the grasp failed.
+* ``failure_penalty``: subtracted at the terminal step when the grasp failed;
+* ``hold_to_end`` (on by default): an episode that ends at step t < T - 1 (a trigger or a
+  collision) also collects, at that
+  step, eq. 3 of the final state for each remaining step t + 1 .. T - 1 (:func:`hold_reward`), as
+  if the arm held still until T. Without it an early trigger would escape the negative distance
+  term of the later steps, so ending the episode early would pay by itself; with it the return
+  is that of a fixed-length episode, as in the paper's fixed-horizon training.
 
 The ablation "without grasp pose" (paper IV-B: "excluding the observation vector and the
 corresponding reward") sets ``use_grasp_score=False``: R_grasp_score is then taken as 0, so only
@@ -44,6 +50,7 @@ class RewardConfig:
     success_bonus: float = 2.0  # at the terminal step, grasp lifted the target
     failure_penalty: float = 0.0  # at the terminal step, grasp failed
     use_grasp_score: bool = True  # False: the no-grasp-pose ablation (R_grasp_score = 0)
+    hold_to_end: bool = True  # an early trigger collects the held final state's eq. 3 up to T
 
     def __post_init__(self):
         for name in ("collision_penalty", "refusal_penalty", "success_bonus", "failure_penalty"):
@@ -90,6 +97,11 @@ def distance_reward(p_tcp, p_target) -> float:
     return -float(np.linalg.norm(a - b))
 
 
+def hold_reward(t: int, T: int, grasp_score: float, distance: float) -> float:
+    """Sum of eq. 3 over the steps t + 1 .. T - 1 for a state held still (``distance`` = R_distance <= 0)."""
+    return sum(time_weight(k, T) * grasp_score + (1.0 - time_weight(k, T)) * distance for k in range(t + 1, T))
+
+
 def step_reward(t: int, T: int, *, grasp_score: float, p_tcp, p_target, collided: bool = False,
                 refused: bool = False, terminal: bool = False, success: bool = False,
                 config: RewardConfig | None = None) -> RewardTerms:
@@ -108,4 +120,6 @@ def step_reward(t: int, T: int, *, grasp_score: float, p_tcp, p_target, collided
         extra -= cfg.refusal_penalty
     if terminal:
         extra += cfg.success_bonus if success else -cfg.failure_penalty
+        if cfg.hold_to_end:
+            extra += hold_reward(t, T, gs, d)
     return RewardTerms(total=shaped + extra, w_t=w, grasp_score=gs, distance=d, shaped=shaped, terminal=extra)

@@ -52,7 +52,7 @@ class TrainConfig:
     learning_rate: float = 1e-4
     gamma: float = 0.97
     net: tuple[int, ...] = (128, 128)
-    log_std_init: float = -1.2
+    log_std_init: float = -0.7
     eval_episodes: int = 3  # per level and policy; 0 skips the evaluation
     eval_baselines: tuple[str, ...] = ("static", "nbv")
     detector_seeds: int = 160
