@@ -42,7 +42,6 @@ import numpy as np
 
 from gpdap.drivers import piper_protocol as pp
 from gpdap.drivers.clock import RealClock, SimClock
-from gpdap.drivers.cycle_timer import CycleTimer
 from gpdap.kinematics.fk import forward_kinematics
 from gpdap.kinematics.model import GRIPPER_STROKE, JOINT_LOWER, JOINT_MAX_VELOCITY, JOINT_UPPER
 from sim_mock.firmware_physics import CYCLE, ArmPhysics
@@ -52,6 +51,7 @@ log = logging.getLogger(__name__)
 LOW_RATE_EVERY = 5  # 0x261-0x266 every 5th cycle (40 Hz)
 FIRMWARE_TEXT = "H-V1.2-1\0S-V1.6-3\0"
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error class (linux/can/error.h)
+MAX_CATCH_UP = 0.1  # [s] a real-time mock further behind than this skips ahead instead of catching up
 
 
 @dataclass
@@ -164,12 +164,17 @@ class MockPiper:
         return self._bus is not None
 
     def _run(self) -> None:
-        timer = CycleTimer(CYCLE, self.clock, name="mock firmware")
-        timer.start(self._t_next)
+        """Real-time loop: sleep until the next 5 ms slot, then run every cycle that is due (after a
+        stall the missed cycles run back to back, so the feedback rate holds on average)."""
+        clock = self.clock
         while self._running:
-            t = timer.wait()
+            clock.sleep_until(self._t_next)
+            now = clock.now()
+            if now - self._t_next > MAX_CATCH_UP:
+                log.warning("mock firmware stalled %.0f ms; skipping ahead", (now - self._t_next) * 1e3)
+                self._t_next = now
             try:
-                self._firmware_cycle(t)
+                self.advance_to(now)
             except Exception:  # noqa: BLE001 -- a mock that dies silently would look like a bus fault
                 log.exception("mock firmware cycle failed")
                 self._running = False

@@ -1,3 +1,235 @@
-from gpdap.commands._notbuilt import not_built
+"""``gpdap doctor``: check CAN, arm, camera and calibration; print a table with a fix per failing row.
 
-command = not_built("doctor", 3)
+Rows: the CAN interface (present, up, bitrate, controller state), the arm connection, feedback rate
+per ID group, arm status and error bits, firmware version, motors (enable bits and fault bits),
+camera presence (pyrealsense2 devices) and the calibration file (through
+``gpdap.calibration.load_calibration``). ``--backend mock`` (the default) starts a real-time
+``sim_mock.firmware.MockPiper`` on an in-process virtual channel and checks it exactly as it would a
+real arm; ``--backend real`` talks to ``--interface`` / ``--channel``. The doctor only listens and
+queries: it never enables, moves or stops the arm. Exit code 1 when any row fails.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+
+from gpdap.drivers.piper import INTERFACES
+
+DEFAULT_CALIB = Path("calib/handeye.yaml")
+# ID group -> (CAN IDs, expected rate per ID [Hz])
+RATE_GROUPS = {
+    "status 0x2A1": ((0x2A1,), 200.0),
+    "end pose 0x2A2-4": ((0x2A2, 0x2A3, 0x2A4), 200.0),
+    "joints 0x2A5-7": ((0x2A5, 0x2A6, 0x2A7), 200.0),
+    "gripper 0x2A8": ((0x2A8,), 200.0),
+    "motors fast 0x251-6": (tuple(range(0x251, 0x257)), 200.0),
+    "motors slow 0x261-6": (tuple(range(0x261, 0x267)), 40.0),
+}
+MIN_FIRMWARE = (1, 6, 3)  # the DH offsets in gpdap.kinematics.model hold from S-V1.6-3 on
+
+
+@dataclass(frozen=True)
+class Check:
+    """One row: ``status`` is ok, warn, fail or skip; ``fix`` says what to do when it is not ok."""
+
+    name: str
+    status: str
+    detail: str
+    fix: str = ""
+
+
+def check_link(interface: str, channel: str) -> Check:
+    if interface == "virtual":
+        return Check("CAN interface", "ok", f"python-can virtual channel {channel!r} (in-process)")
+    if interface != "socketcan":
+        return Check("CAN interface", "skip", f"{interface} on {channel!r}: the OS reports no link state for it")
+    from gpdap.drivers.can_link import can_interfaces, link_info
+
+    info = link_info(channel)
+    if not info.exists:
+        present = ", ".join(can_interfaces()) or "none"
+        return Check("CAN interface", "fail", f"{channel!r} not found (CAN interfaces present: {present})",
+                     "plug in the USB-CAN adapter, or pass --channel with one of the interfaces present")
+    if not info.up:
+        return Check("CAN interface", "fail", f"{channel} is down", info.bring_up_hint())
+    detail = f"{channel} up, {info.bitrate or 'no'} bit/s, {info.state or 'no controller state'}"
+    if info.bitrate is not None and info.bitrate != 1_000_000:
+        return Check("CAN interface", "fail", detail, info.bring_up_hint())
+    if info.state in ("BUS-OFF", "ERROR-PASSIVE"):
+        return Check("CAN interface", "fail", detail, "no ACK on the bus: arm off, wrong bitrate or wiring/termination; then "
+                     + info.bring_up_hint())
+    return Check("CAN interface", "ok", detail)
+
+
+def _firmware_tuple(v: str) -> tuple[int, ...] | None:
+    try:
+        major_minor, patch = v[3:].split("-")
+        return tuple(int(x) for x in major_minor.split(".")) + (int(patch),)
+    except ValueError:
+        return None
+
+
+def check_arm(interface: str, channel: str, *, window: float = 0.5, connect_timeout: float = 1.0) -> list[Check]:
+    from gpdap.drivers.piper import PiperArm
+    from gpdap.errors import DriverError, DriverTimeoutError
+
+    arm = PiperArm(channel, interface, connect_timeout=connect_timeout)
+    try:
+        arm.connect()
+    except DriverError as e:
+        fix = ("power the arm on; check the CAN cable, the adapter and the 1 Mbit/s bitrate"
+               if isinstance(e, DriverTimeoutError) else "see the message; the cause is named after the colon")
+        return [Check("arm connection", "fail", str(e), fix)]
+    try:
+        c0 = arm.frame_counts()
+        t0 = arm.clock.now()
+        arm.wait(window)
+        dt = arm.clock.now() - t0
+        c1 = arm.frame_counts()
+        st = arm.state
+    finally:
+        arm.disconnect()
+    rows = [Check("arm connection", "ok", f"{interface} {channel}: joint feedback received")]
+    rates, worst = [], 1.0
+    for name, (ids, expected) in RATE_GROUPS.items():
+        r = min((c1.get(i, 0) - c0.get(i, 0)) / dt for i in ids)
+        rates.append(f"{name} {r:.0f}/{expected:.0f} Hz")
+        worst = min(worst, r / expected)
+    status = "ok" if worst >= 0.8 else "warn" if worst > 0 else "fail"
+    rows.append(Check("feedback rates", status, "; ".join(rates),
+                      "" if status == "ok" else "a group is slow or missing: bus overload, a second arm on the bus, "
+                      "or feedback IDs offset by a leader/follower setup (0x470)"))
+    if st.ok:
+        rows.append(Check("arm status", "ok", f"normal, err_code 0x0000, ctrl mode {st.ctrl_mode}, move mode {st.move_mode}"))
+    else:
+        fixes = {1: "e-stop is latched: resume with PiperArm.recover() (the reset cuts power, support the arm)",
+                 7: "collision protection tripped: move the arm clear by hand (supported), then recover() and enable()",
+                 4: "a target beyond a joint limit was sent: send targets inside the limits"}
+        fix = fixes.get(st.arm_status, "clear the error: PiperArm.recover() (the arm drops), check the named joints")
+        rows.append(Check("arm status", "fail", f"{st.arm_status_name} (arm_status {st.arm_status}), err_code "
+                          f"0x{st.err_code:04X}{' ' + st.error_text() if st.err_code else ''}", fix))
+    if st.firmware is None:
+        rows.append(Check("firmware", "warn", "no answer to the 0x4AF version query", "old firmware or a busy bus; update via AgileX"))
+    else:
+        v = _firmware_tuple(st.firmware)
+        old = v is not None and v < MIN_FIRMWARE
+        rows.append(Check("firmware", "warn" if old else "ok", st.firmware,
+                          "firmware before S-V1.6-3 uses other DH offsets (model.DH_THETA_OFFSET_OLD): update it" if old else ""))
+    from gpdap.drivers.piper_protocol import MOTOR_STATUS_BITS
+
+    faults = [f"J{j + 1}: {', '.join(n for b, n in enumerate(MOTOR_STATUS_BITS) if b != 6 and s >> b & 1)}"
+              for j, s in enumerate(st.motor_status) if s & ~0x40]
+    off = [f"J{j + 1}" for j, e in enumerate(st.motor_enabled) if not e]
+    if faults:
+        rows.append(Check("motors", "fail", "; ".join(faults), "clear the driver fault: recover() (the arm drops), check power and cooling"))
+    elif off:
+        rows.append(Check("motors", "warn", f"not enabled: {', '.join(off)}", "normal after power-up; PiperArm.enable() "
+                          "(run-trial enables automatically)"))
+    else:
+        rows.append(Check("motors", "ok", "all six enabled, no fault bits"))
+    return rows
+
+
+def check_camera(backend: str) -> Check:
+    if backend == "mock":
+        return Check("camera", "skip", "mock backend: the wrist camera is rendered from the MuJoCo scene")
+    try:
+        import pyrealsense2 as rs
+    except ImportError as e:
+        return Check("camera", "fail", f"pyrealsense2 not importable ({e})", "pip install pyrealsense2")
+    try:
+        devs = [(d.get_info(rs.camera_info.name), d.get_info(rs.camera_info.serial_number)) for d in rs.context().query_devices()]
+    except RuntimeError as e:
+        return Check("camera", "fail", f"librealsense error: {e}", "replug the camera; check udev rules (librealsense docs)")
+    if not devs:
+        return Check("camera", "fail", "no RealSense device found", "plug the D405 into a USB 3 port (blue) and check the cable")
+    d405 = [f"{n} #{s}" for n, s in devs if "D405" in n]
+    if not d405:
+        return Check("camera", "warn", "RealSense devices but no D405: " + ", ".join(f"{n} #{s}" for n, s in devs),
+                     "gpdap is tuned for the D405's near range")
+    return Check("camera", "ok", ", ".join(d405))
+
+
+def check_calibration(path: Path, explicit: bool) -> Check:
+    try:
+        from gpdap.calibration import load_calibration
+    except ImportError:
+        return Check("calibration", "skip", "not checked (calibration loader not available)")
+    from gpdap.errors import CalibrationError
+
+    if not Path(path).exists():
+        return Check("calibration", "fail" if explicit else "warn", f"{path}: not found", f"run `gpdap calibrate --out {path}`")
+    try:
+        cal = load_calibration(path)
+    except CalibrationError as e:
+        return Check("calibration", "fail", str(e), f"re-run `gpdap calibrate --out {path}`")
+    res = cal.residuals.get("validation_translation_m")
+    extra = f", validation {res * 1e3:.1f} mm" if res is not None else ""
+    return Check("calibration", "ok", f"{path}: {cal.method}, {cal.n_poses} poses{extra}")
+
+
+def run_checks(backend: str, interface: str, channel: str, calib: Path, explicit_calib: bool, window: float = 0.5,
+               connect_timeout: float = 1.0) -> list[Check]:
+    mock = None
+    if backend == "mock":
+        from sim_mock.firmware import MockPiper
+
+        interface, channel = "virtual", f"gpdap-doctor-{os.getpid()}"
+        mock = MockPiper(channel, interface="virtual", realtime=True).start()
+    try:
+        rows = [check_link(interface, channel)]
+        if rows[0].status == "fail":
+            rows.append(Check("arm", "skip", "not checked: the CAN interface is not usable"))
+        else:
+            rows += check_arm(interface, channel, window=window, connect_timeout=connect_timeout)
+    finally:
+        if mock is not None:
+            mock.stop()
+    rows.append(check_camera(backend))
+    rows.append(check_calibration(calib, explicit_calib))
+    return rows
+
+
+def _print_table(rows: list[Check]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    style = {"ok": "green", "warn": "yellow", "fail": "bold red", "skip": "dim"}
+    t = Table(title="gpdap doctor", show_lines=False)
+    for col in ("check", "status", "detail", "fix"):
+        t.add_column(col, overflow="fold")
+    for r in rows:
+        t.add_row(r.name, f"[{style[r.status]}]{r.status}[/]", r.detail, r.fix)
+    Console(width=max(100, Console().width)).print(t)
+
+
+@click.command(name="doctor")
+@click.option("--backend", type=click.Choice(["mock", "real"]), default="mock", show_default=True,
+              help="mock: check an in-process mock arm; real: the arm on --interface/--channel.")
+@click.option("--interface", type=click.Choice(INTERFACES), default="socketcan", show_default=True,
+              help="python-can interface of the real arm.")
+@click.option("--channel", default="can0", show_default=True, help="CAN channel (can0, vcan0, /dev/ttyACM0@1000000 for slcan).")
+@click.option("--calib", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help=f"calibration file to validate [default: {DEFAULT_CALIB}]")
+@click.option("--window", type=click.FloatRange(0.1, 10.0), default=1.0, show_default=True,
+              help="seconds of feedback to measure rates over")
+@click.option("--json", "as_json", is_flag=True, help="print the rows as JSON instead of a table")
+def command(backend, interface, channel, calib, window, as_json):
+    """Check the CAN link, the arm's feedback, status, firmware and motors, the camera and the
+    calibration file; print one row per check with a fix for each failing row. Exit 1 if any fails."""
+    from rich.console import Console
+
+    explicit = calib is not None
+    calib = calib or DEFAULT_CALIB
+    with Console(stderr=True).status("gpdap doctor: checking CAN, arm, camera, calibration..."):
+        rows = run_checks(backend, interface, channel, calib, explicit, window=window)
+    failed = any(r.status == "fail" for r in rows)
+    if as_json:
+        click.echo(json.dumps({"ok": not failed, "checks": [asdict(r) for r in rows]}, indent=2))
+    else:
+        _print_table(rows)
+    return 1 if failed else 0
