@@ -17,13 +17,15 @@ Stable API used by ``sim_mock.firmware`` and the camera (keep it when extending 
     .gripper_width() / .set_gripper_ctrl(width)   opening [m], 0..0.07
     .reset(q, gripper_width=0.07)       teleport the arm, zero velocities, boxes back to their specs
     .step(n=1)                          advance n physics steps; .time [s], .timestep [s]
+    .teleport_arm(q, gripper_width=None)   move the arm at rest, boxes stay where they are
     .camera_pose() / .tcp_pose()        T_base_cam (OpenCV optical) / T_base_tcp, 4x4
     .box_pose(name) / .set_box_pose(name, T)   a box's 4x4 pose in base
     .render(intrinsics, depth=, segmentation=, only=)   raw wrist-camera images (see sim_mock.camera)
     .geom_ids(...)                      geom ids of the arm, a box, the table
+    .lock, .close()                     an RLock held while rendering; free the GL contexts
 
 Rendering is headless (``MUJOCO_GL=egl``) with shadows, reflections, skybox and multisampling
-off; one ``mujoco.Renderer`` is kept per resolution (creating one is slow).
+off; one GL context per resolution is kept and reused (``sim_mock.render``; creating one is slow).
 """
 from __future__ import annotations
 
@@ -45,7 +47,6 @@ from gpdap.kinematics.model import GRIPPER_STROKE, HOME_Q, JOINT_NAMES, TCP_OFFS
 CAMERA_NAME = "wrist_cam"
 D405_HOUSING = (0.042, 0.042, 0.023)  # [m] width, height, depth of the D405 body behind its glass
 _R_CV_MJ = np.diag([1.0, -1.0, -1.0])  # OpenCV optical <-> MuJoCo camera (180 deg about x)
-_TARGET_GROUP_ALONE = 5  # geom group used to render one box alone
 _VISIBLE_GROUPS = (1, 1, 1, 1, 0, 0)  # groups 0-2 scene, 3 the arm's collision geoms
 
 
@@ -171,32 +172,6 @@ def _camera_xml(T_flange_cam: np.ndarray) -> str:
     return cam + housing
 
 
-class _GLView:
-    """One offscreen GL context + MuJoCo render context of a fixed size (one per resolution)."""
-
-    def __init__(self, model: mujoco.MjModel, width: int, height: int):
-        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
-        model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
-        self.width, self.height = width, height
-        self.gl = mujoco.GLContext(width, height)
-        self.gl.make_current()
-        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.ctx)
-        self.scene = mujoco.MjvScene(model, maxgeom=2000)
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                     mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):
-            self.scene.flags[flag] = 0
-        self.rect = mujoco.MjrRect(0, 0, width, height)
-        self.rgb = np.empty((height, width, 3), dtype=np.uint8)
-        self.zbuf = np.empty((height, width), dtype=np.float32)
-
-    def close(self):
-        try:
-            self.gl.free()
-        except Exception:  # pragma: no cover - best effort at interpreter exit
-            pass
-
-
 class World:
     """The MuJoCo model and data of one mock scene."""
 
@@ -247,7 +222,7 @@ class World:
         self._act_gripper = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper")
         self._cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
         self._tcp_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-        self._views: dict[tuple[int, int], _GLView] = {}
+        self._views: dict = {}  # (width, height) -> sim_mock.render.GLView
         self._vopt = mujoco.MjvOption()
         self._vopt.geomgroup[:] = _VISIBLE_GROUPS
         self._mjcam = mujoco.MjvCamera()
@@ -372,64 +347,23 @@ class World:
         return np.asarray(sel, dtype=int)
 
     # --- rendering -------------------------------------------------------------------------
-    def _view(self, width: int, height: int) -> _GLView:
+    def _view(self, width: int, height: int):
+        """The GL view of this size (created once, then reused)."""
+        from sim_mock.render import GLView
+
         key = (int(width), int(height))
         v = self._views.get(key)
         if v is None:
-            v = self._views[key] = _GLView(self.model, *key)
+            v = self._views[key] = GLView(self.model, *key)
         return v
 
     def render(self, intrinsics, *, depth: bool = True, segmentation: bool = False, only=None):
-        """Raw wrist-camera images at ``intrinsics`` (square pixels, principal point at the image
-        centre: ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``, ``fx = fy``; see ``sim_mock.camera``).
+        """Raw wrist-camera images at ``intrinsics``: ``(rgb (H, W, 3) uint8, depth (H, W) float32
+        [m] or None)``, or with ``segmentation=True`` per-pixel geom ids (H, W) int32 (-1 = none);
+        ``only`` renders just those geom ids. See :func:`sim_mock.render.render_camera`."""
+        from sim_mock.render import render_camera
 
-        Returns ``(rgb (H, W, 3) uint8, depth (H, W) float32 [m] along the optical axis or None)``,
-        or with ``segmentation=True`` the per-pixel geom id ``(H, W) int32`` (-1 = background).
-        ``only``: geom ids to render alone (everything else hidden; segmentation only).
-        """
-        W, H = int(intrinsics.width), int(intrinsics.height)
-        m = self.model
-        with self.lock:
-            v = self._view(W, H)
-            v.gl.make_current()
-            m.cam_fovy[self._cam_id] = np.rad2deg(2.0 * np.arctan2(0.5 * H, float(intrinsics.fy)))
-            vopt = self._vopt
-            saved = None
-            if only is not None:
-                ids = np.asarray(only, dtype=int)
-                saved = m.geom_group.copy()
-                m.geom_group[ids] = _TARGET_GROUP_ALONE
-                vopt = mujoco.MjvOption()
-                vopt.geomgroup[:] = 0
-                vopt.geomgroup[_TARGET_GROUP_ALONE] = 1
-            try:
-                mujoco.mjv_updateScene(m, self.data, vopt, None, self._mjcam, mujoco.mjtCatBit.mjCAT_ALL, v.scene)
-            finally:
-                if saved is not None:
-                    m.geom_group[:] = saved
-            v.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = int(segmentation)
-            v.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = int(segmentation)
-            mujoco.mjr_render(v.rect, v.scene, v.ctx)
-            if segmentation:
-                mujoco.mjr_readPixels(v.rgb, None, v.rect, v.ctx)
-                raw = np.flipud(v.rgb).astype(np.int32)
-                segid = raw[..., 0] + (raw[..., 1] << 8) + (raw[..., 2] << 16) - 1  # index into scene.geoms
-                lut = np.full(v.scene.ngeom + 1, -1, dtype=np.int32)
-                for k in range(v.scene.ngeom):
-                    g = v.scene.geoms[k]
-                    if g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                        lut[k] = g.objid
-                segid = np.where((segid >= 0) & (segid < v.scene.ngeom), segid, v.scene.ngeom)
-                return lut[segid]
-            mujoco.mjr_readPixels(v.rgb, v.zbuf if depth else None, v.rect, v.ctx)
-            rgb = np.flipud(v.rgb).copy()
-            if not depth:
-                return rgb, None
-            near, far = m.vis.map.znear * m.stat.extent, m.vis.map.zfar * m.stat.extent
-            z = np.flipud(v.zbuf)
-            d = (near / (1.0 - z * (1.0 - near / far))).astype(np.float32)
-            d[z >= 1.0] = 0.0  # nothing drawn
-            return rgb, d
+        return render_camera(self, intrinsics, depth=depth, segmentation=segmentation, only=only)
 
     def close(self) -> None:
         """Free the GL contexts (also done when the World is garbage-collected)."""
