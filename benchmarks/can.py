@@ -1,0 +1,211 @@
+"""CAN figures for the README: protocol throughput (gpdap vs piper-sdk, same frames, one run) and
+real-time 200 Hz streaming over the python-can virtual bus to the mock.
+
+    .venv/bin/python benchmarks/can.py              # 30 s of streaming
+    .venv/bin/python benchmarks/can.py --seconds 5  # quicker
+
+1. Encode + decode of the same frames: a joint command (0x155-0x157) and one 5 ms cycle of arm
+   feedback (status, end pose, joints, gripper, 6 fast motor frames, 1.2 slow ones), by
+   ``gpdap.drivers.piper_protocol`` and by the SDK's ``C_PiperParserV2`` (parser only, no SDK
+   state updates), with the ratio and the share of the 5 ms budget.
+2. ``PiperArm.stream`` at 200 Hz for ``--seconds`` of wall time against a real-time ``MockPiper``:
+   achieved rate, period jitter p50/p99/max, missed cycles; then command-to-feedback latency:
+   steps of 0.5 deg on J6 from rest, time from sending the step to the first joint feedback that
+   shows the joint moving (>= 0.05 deg), and send-to-next-joint-frame during the stream.
+3. The peer on the same bus: the SDK's ``JointCtrl`` + ``MotionCtrl_2`` in its demos' loop
+   (``time.sleep(0.005)``) for a few seconds: achieved command rate.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+# This script is named like the python-can package: keep its folder off the import path.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.getcwd()) != _HERE]
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+import uuid  # noqa: E402
+
+import can  # noqa: E402
+import numpy as np  # noqa: E402
+
+from gpdap.drivers import piper_protocol as pp  # noqa: E402
+
+
+def _timeit(fn, n: int) -> float:
+    """Seconds per call of fn (best of 3 runs of n calls)."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def feedback_cycle() -> list[can.Message]:
+    q = np.deg2rad([10.5, 80.2, -60.1, 3.3, 45.0, -12.0])
+    frames = [pp.encode_status(pp.ArmStatus(1, 0, 1, 0, 0, 0, 0))]
+    frames += pp.encode_end_pose([0.25, 0.01, 0.3, 0.1, 1.2, -0.3]) + pp.encode_joint_feedback(q)
+    frames.append(pp.encode_gripper_feedback(0.05, 0.4, 0xC0))
+    frames += [pp.encode_motor_high(j + 1, 0.5, 1.2, q[j]) for j in range(6)]
+    frames += [pp.encode_motor_low(j + 1, 24.0, 38, 33, 0x40, 0.2) for j in range(6)]
+    return frames
+
+
+def protocol_figures(n: int = 20000) -> None:
+    from piper_sdk.piper_msgs.msg_v2 import ArmMsgJointCtrl, ArmMsgType, PiperMessage
+    from piper_sdk.protocol.protocol_v2.piper_protocol_v2 import C_PiperParserV2
+
+    parser = C_PiperParserV2()
+    q = np.deg2rad([10.5, 80.2, -60.1, 3.3, 45.0, -12.0])
+    qi = [round(v * 180_000 / math.pi) for v in q]
+    types = (ArmMsgType.PiperMsgJointCtrl_12, ArmMsgType.PiperMsgJointCtrl_34, ArmMsgType.PiperMsgJointCtrl_56)
+
+    def sdk_encode():
+        out = []
+        for t in types:
+            msg = PiperMessage()
+            msg.type_ = t
+            msg.arm_joint_ctrl = ArmMsgJointCtrl(*qi)
+            tx = can.Message()
+            parser.EncodeMessage(msg, tx)
+            out.append(tx)
+        return out
+
+    ours, theirs = pp.encode_joint_command(q), sdk_encode()
+    assert [bytes(m.data) for m in ours] == [bytes(m.data) for m in theirs]
+    e_ours = _timeit(lambda: pp.encode_joint_command(q), n) / 3
+    e_sdk = _timeit(sdk_encode, n) / 3
+    cyc = feedback_cycle()
+    low = cyc[-6:]
+    per_cycle = cyc[:-6] + low[:1]  # 0x261-0x266 come at 40 Hz: ~1.2 of them per 5 ms cycle
+    rx = PiperMessage()
+
+    def gp_decode():
+        for m in per_cycle:
+            pp.decode(m)
+
+    def sdk_decode():
+        for m in per_cycle:
+            parser.DecodeMessage(m, rx)
+
+    d_ours = _timeit(gp_decode, n // 4) / len(per_cycle)
+    d_sdk = _timeit(sdk_decode, n // 4) / len(per_cycle)
+    print("== protocol: encode + decode of the same frames (best of 3) ==")
+    print(f"encode joint command (per frame): gpdap {e_ours * 1e6:6.2f} us   piper-sdk {e_sdk * 1e6:6.2f} us   "
+          f"ratio sdk/gpdap {e_sdk / e_ours:5.2f}x")
+    print(f"decode feedback mix  (per frame): gpdap {d_ours * 1e6:6.2f} us   piper-sdk {d_sdk * 1e6:6.2f} us   "
+          f"ratio sdk/gpdap {d_sdk / d_ours:5.2f}x")
+    budget = 3 * e_ours + 15.2 * d_ours
+    print(f"one 200 Hz cycle (3 frames out, ~15.2 in): gpdap {budget * 1e6:.0f} us = {budget / 0.005 * 100:.1f} % "
+          f"of the 5 ms budget (piper-sdk parser {(3 * e_sdk + 15.2 * d_sdk) / 0.005 * 100:.1f} %)")
+
+
+def _smooth_motion(q0: np.ndarray, seconds: float, dt: float = 0.005) -> np.ndarray:
+    """(1 - cos) oscillation around q0 starting at rest: 0.3 rad on J1, J2, J4, J6, 4 s period."""
+    t = np.arange(int(seconds / dt)) * dt
+    amp = np.array([0.3, 0.15, 0.0, 0.3, 0.0, 0.3])
+    return q0 + np.outer((1 - np.cos(2 * np.pi * t / 4.0)) / 2, amp)
+
+
+def streaming_figures(seconds: float) -> None:
+    from gpdap.drivers.piper import PiperArm
+    from gpdap.errors import DriverError
+    from gpdap.kinematics.model import READY_Q
+    from sim_mock.firmware import MockPiper
+
+    ch = f"bench-{uuid.uuid4().hex[:6]}"
+    with MockPiper(ch, realtime=True, enabled=True) as mock:
+        mock.reset(READY_Q)
+        with PiperArm(ch, "virtual") as arm:
+            arm.enable()
+            arm.wait(0.2)
+            Q = _smooth_motion(arm.state.q, seconds)
+            t0 = time.monotonic()
+            try:
+                res = arm.stream(Q)
+            except DriverError as e:  # a starved machine can trip the 50 ms watchdog: report, do not hide it
+                res = e.result
+                print(f"\n!! the stream stopped after {res.n_sent} cycles: {e}")
+            wall = time.monotonic() - t0
+            nxt = res.t_fb[1:] - res.t[:-1]
+            nxt = nxt[nxt > 0]
+            err = np.rad2deg(np.abs(res.q_fb[1:] - res.q_cmd[:-1]).max())
+            print(f"\n== streaming: PiperArm.stream at 200 Hz, {wall:.1f} s wall, real-time mock on the virtual bus ==")
+            print(f"{res.stats}")
+            print(f"commands sent {res.n_sent}; max tracking error {err:.3f} deg; send-to-next-joint-frame "
+                  f"p50 {np.percentile(nxt, 50) * 1e3:.2f} ms, p99 {np.percentile(nxt, 99) * 1e3:.2f} ms (includes the "
+                  f"0-5 ms phase between the two 200 Hz loops)")
+            lat = []
+            q = arm.state.q.copy()
+            for k in range(20):
+                q_step = q.copy()
+                q_step[5] += np.deg2rad(0.5) * (1 if k % 2 == 0 else -1)
+                try:
+                    r = arm.stream(np.tile(q_step, (40, 1)))
+                except DriverError as e:
+                    print(f"!! step {k} stopped: {e}")
+                    arm.recover() if arm.state.arm_status == 1 else None
+                    break
+                moved = np.flatnonzero(np.abs(r.q_fb[:, 5] - q[5]) >= np.deg2rad(0.05))
+                if moved.size:
+                    lat.append(r.t_fb[moved[0]] - r.t[0])
+                q = q_step
+                arm.wait(0.05)
+            lat = np.array(lat) if lat else np.array([np.nan])
+            print(f"command-to-feedback latency (0.5 deg step on J6, first feedback moved >= 0.05 deg, {lat.size} steps): "
+                  f"p50 {np.percentile(lat, 50) * 1e3:.2f} ms, p99 {np.percentile(lat, 99) * 1e3:.2f} ms, "
+                  f"max {lat.max() * 1e3:.2f} ms")
+    return ch
+
+
+def sdk_peer_figures(seconds: float = 5.0) -> None:
+    from piper_sdk import C_PiperInterface_V2
+
+    from gpdap.kinematics.model import READY_Q
+    from sim_mock.firmware import MockPiper
+
+    ch = f"bench-sdk-{uuid.uuid4().hex[:6]}"
+    with MockPiper(ch, realtime=True, enabled=True) as mock:
+        mock.reset(READY_Q)
+        sdk = C_PiperInterface_V2(ch, judge_flag=False, can_auto_init=False)
+        sdk.CreateCanBus(ch, bustype="virtual", judge_flag=False)
+        sdk.ConnectPort()
+        qi = [round(v * 180_000 / math.pi) for v in READY_Q]
+        n, t0 = 0, time.monotonic()
+        stamps = []
+        while time.monotonic() - t0 < seconds:
+            sdk.MotionCtrl_2(0x01, 0x01, 100, 0x00)
+            sdk.JointCtrl(*qi)
+            stamps.append(time.monotonic())
+            n += 1
+            time.sleep(0.005)
+        sdk.DisconnectPort()
+        per = np.diff(stamps)
+        jit = np.abs(per - 0.005)
+        print(f"\n== peer: piper-sdk JointCtrl loop with time.sleep(0.005) (its demos' pattern), {seconds:.0f} s ==")
+        print(f"{n / (stamps[-1] - t0):.1f} Hz achieved; period jitter vs 5 ms p50 {np.percentile(jit, 50) * 1e3:.3f} ms, "
+              f"p99 {np.percentile(jit, 99) * 1e3:.3f} ms, max {jit.max() * 1e3:.3f} ms")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=30.0, help="wall time of the 200 Hz stream [s]")
+    ap.add_argument("--sdk-seconds", type=float, default=5.0, help="wall time of the SDK peer loop [s]")
+    args = ap.parse_args()
+    # the mock, the driver's receive thread and its 200 Hz loop share one interpreter here: hand the
+    # GIL over every 0.5 ms instead of 5 ms (a real arm is another machine; gpdap itself leaves this alone)
+    sys.setswitchinterval(0.0005)
+    logging.getLogger("gpdap.drivers.cycle_timer").setLevel(logging.ERROR)  # overruns are in the summary
+    protocol_figures()
+    streaming_figures(args.seconds)
+    sdk_peer_figures(args.sdk_seconds)
+
+
+if __name__ == "__main__":
+    main()
