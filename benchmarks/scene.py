@@ -23,13 +23,14 @@ from rich.progress import Progress  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from sim_mock.camera import RESOLUTIONS, MockD405  # noqa: E402
-from sim_mock.metrics import visibility  # noqa: E402
+from sim_mock.metrics import VisibilityProbe  # noqa: E402
 from sim_mock.reset import LEVELS, generate_scene  # noqa: E402
 from sim_mock.world import World  # noqa: E402
 
 
 def occlusion_table(n: int, console: Console) -> None:
     rows, gen_t = [], []
+    probe = VisibilityProbe()
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("scenes", total=n * len(LEVELS) * 2)
         for level in LEVELS:
@@ -40,12 +41,11 @@ def occlusion_table(n: int, console: Console) -> None:
                     t0 = time.perf_counter()
                     spec = generate_scene(level, seed, placement)
                     gen_t.append(time.perf_counter() - t0)
-                    w = World.from_scene(spec)
-                    vis.append(visibility(w, intrinsics=spec.intrinsics).fraction)
-                    w.close()
+                    vis.append(probe(spec).fraction)
                     prog.advance(task)
                 res[placement] = np.asarray(vis)
             rows.append((level, res))
+    probe.close()
     t = Table(title=f"Target < 80 % visible from the initial view ({n} seeds per level)")
     for c in ("level", "obstacles", "reset: <80 %", "random: <80 %", "ratio", "reset: mean vis", "random: mean vis",
               "reset: hidden", "random: hidden"):

@@ -188,3 +188,40 @@ def initial_visibility(spec, intrinsics=None) -> Visibility:
         return visibility(world, intrinsics=intrinsics or spec.intrinsics)
     finally:
         world.close()
+
+
+class VisibilityProbe:
+    """:func:`initial_visibility` for many scenes with one World (building a World's renderer
+    costs ~0.2 s; this one resizes and moves up to ``max_boxes`` box geoms instead)."""
+
+    def __init__(self, max_boxes: int = 6, T_flange_cam=None):
+        from sim_mock.world import BoxSpec, World
+
+        self._names = [f"box_{k}" for k in range(max_boxes)]
+        boxes = [BoxSpec(n, (100.0 + k, 0.0, 0.05), (0.05, 0.05, 0.05)) for k, n in enumerate(self._names)]
+        self.world = World(boxes, T_flange_cam=T_flange_cam, target=self._names[0])
+
+    def __call__(self, spec, intrinsics=None) -> Visibility:
+        w = self.world
+        if len(spec.boxes) > len(self._names):
+            raise ConfigError(f"the probe holds {len(self._names)} boxes, the scene has {len(spec.boxes)}")
+        if not np.allclose(spec.T_flange_cam, w.T_flange_cam):
+            raise ConfigError("the scene's camera mount differs from the probe's: build VisibilityProbe(T_flange_cam=...)")
+        w.reset(spec.initial_q)
+        for k, name in enumerate(self._names):
+            gid = int(w.geom_ids(name)[0])
+            T = np.eye(4)
+            if k < len(spec.boxes):
+                b = spec.boxes[k]
+                c, s = np.cos(b.yaw), np.sin(b.yaw)
+                T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+                T[:3, 3] = b.center
+                w.model.geom_size[gid] = 0.5 * np.asarray(b.size)
+                w.model.geom_rgba[gid] = b.color
+            else:
+                T[:3, 3] = (100.0 + k, 0.0, 0.05)  # parked far out of view
+            w.set_box_pose(name, T)
+        return visibility(w, self._names[0], intrinsics=intrinsics or spec.intrinsics)
+
+    def close(self) -> None:
+        self.world.close()

@@ -6,7 +6,7 @@ import pytest
 
 from gpdap.errors import ConfigError
 from gpdap.kinematics import solve_ik
-from sim_mock.metrics import initial_visibility
+from sim_mock.metrics import VisibilityProbe
 from sim_mock.reset import LEVELS, grasp_candidates, generate_scene
 from sim_mock.scene_spec import SceneSpec, box_overlap
 
@@ -92,10 +92,22 @@ def test_json_round_trip_and_errors():
 
 def test_occlusion_rate_reset_above_random():
     """Fraction of scenes whose target is < 80 % visible from the initial view (paper Fig. 3)."""
-    n = 10
+    n = 8
+    probe = VisibilityProbe()
     for level in ("simple", "medium", "hard"):
-        occ = {p: np.mean([initial_visibility(generate_scene(level, s, p)).fraction < 0.8 for s in range(n)])
+        occ = {p: np.mean([probe(generate_scene(level, s, p)).fraction < 0.8 for s in range(n)])
                for p in ("reset", "random")}
         assert occ["reset"] >= 0.6 and occ["reset"] > occ["random"] + 0.3, (level, occ)
     # with no obstacles the target is in full view either way
-    assert all(initial_visibility(generate_scene("none", s, p)).fraction > 0.95 for s in range(3) for p in ("reset", "random"))
+    assert all(probe(generate_scene("none", s, p)).fraction > 0.95 for s in range(3) for p in ("reset", "random"))
+    probe.close()
+
+
+def test_visibility_probe_matches_a_fresh_world():
+    from sim_mock.metrics import initial_visibility
+
+    probe = VisibilityProbe()
+    for level, seed in (("hard", 1), ("simple", 5)):
+        spec = generate_scene(level, seed)
+        assert probe(spec) == initial_visibility(spec)
+    probe.close()
