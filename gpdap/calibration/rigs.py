@@ -7,6 +7,7 @@ The mock knows the truth (``T_flange_cam``, ``T_base_board``) for the summary an
 """
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import tempfile
@@ -52,6 +53,21 @@ def mock_board_pose(board: BoardConfig, seed: int, centre=NOMINAL_BOARD_CENTRE, 
     return T
 
 
+def _free_gl(world) -> None:
+    """Free the world's render contexts with their own GL context current.
+
+    A MuJoCo ``MjrContext`` frees its GL objects in whatever GL context is current when it is
+    garbage-collected; if that is a newer World's, that World's textures die with it (its next
+    frames are garbage). So free them here, each in its own context, before dropping the World."""
+    for v in list(getattr(world, "_views", {}).values()):
+        try:
+            v.gl.make_current()
+            v.ctx.free()
+        except Exception:  # noqa: BLE001 -- best effort; close() below still frees the GL context
+            pass
+    world.close()
+
+
 class MockRig:
     """Mock world + MockPiper + PiperArm (simulated clock) + MockD405. Use as a context manager."""
 
@@ -60,6 +76,7 @@ class MockRig:
         from sim_mock.camera import MockD405
         from sim_mock.world import DEFAULT_T_FLANGE_CAM, BoardSpec, World
 
+        gc.collect()  # free dropped Worlds' render contexts now, before this one's GL context exists (see _free_gl)
         self.truth_T_flange_cam = np.array(DEFAULT_T_FLANGE_CAM if T_flange_cam is None else T_flange_cam, float)
         self.truth_T_base_board = mock_board_pose(board, seed) if T_base_board is None else np.asarray(T_base_board)
         self._tmp = tempfile.TemporaryDirectory(prefix="gpdap-calib-")
@@ -104,6 +121,7 @@ class MockRig:
             self.mock.stop()
             self.mock = None
         self.camera.disconnect()
+        _free_gl(self.world)
         self._tmp.cleanup()
 
     # --- Rig --------------------------------------------------------------------------------------
@@ -123,20 +141,26 @@ class RealRig:
 
     def __init__(self, channel: str = "can0", interface: str = "socketcan", settle_s: float = 0.5,
                  enable: bool = True):
-        from gpdap.drivers.d405 import D405Camera
         from gpdap.drivers.piper import PiperArm
 
         self.arm = PiperArm(channel, interface=interface)
-        self.camera = D405Camera()
+        self.camera = None
         self.settle_s = settle_s
         self._enable = enable
         self.intrinsics = None
 
     def __enter__(self) -> "RealRig":
+        from gpdap.drivers.d405 import D405Camera
+
         self.arm.connect()
-        if self._enable:
-            self.arm.enable()
-        self.camera.connect()
+        try:
+            if self._enable:
+                self.arm.enable()
+            self.camera = D405Camera()
+            self.camera.connect()
+        except BaseException:
+            self.arm.disconnect()
+            raise
         self.intrinsics = self.camera.intrinsics
         return self
 
@@ -146,7 +170,8 @@ class RealRig:
                 self.arm.stop()
         finally:
             self.arm.disconnect()
-            self.camera.disconnect()
+            if self.camera is not None:
+                self.camera.disconnect()
 
     def joints(self) -> np.ndarray:
         return np.array(self.arm.state.q, dtype=float)

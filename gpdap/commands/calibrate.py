@@ -56,10 +56,10 @@ def _table(result, truth, console):
                     f"{rep.n_train} train / {rep.n_test} held out")
     t.add_column("method")
     if truth is not None:
-        t.add_column("err t [mm]", justify="right")
-        t.add_column("err R [deg]", justify="right")
-    t.add_column("held-out t [mm]", justify="right")
-    t.add_column("held-out R [deg]", justify="right")
+        t.add_column("err t\n\\[mm]", justify="right")
+        t.add_column("err R\n\\[deg]", justify="right")
+    t.add_column("held-out t\n\\[mm]", justify="right")
+    t.add_column("held-out R\n\\[deg]", justify="right")
     t.add_column("")
     for m, r in rep.results.items():
         row = [m]
