@@ -88,7 +88,7 @@ def test_top_grasps_on_a_box_are_antipodal_across_a_face_pair():
         close_box = R_box.T @ R[:, 1]
         assert abs(close_box[0]) > np.cos(np.deg2rad(12))  # across the +-x faces
         assert abs(R[:, 0] @ R[:, 1]) < 1e-9
-        assert w == pytest.approx(size[0] + 2 * 0.008, abs=0.006)
+        assert w == pytest.approx(size[0] + 2 * 0.008, abs=0.008)  # 5 mm voxels blur the extent
         assert np.all(np.abs(R_box.T @ (t - [0, 0, size[2] / 2])) <= np.array(size) / 2 + 0.006)  # on the box
     assert _fingers_hit(pts @ T[:3, :3].T + T[:3, 3], gb).max() == 0
 

@@ -40,6 +40,8 @@ class AntipodalConfig:
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing-axis turns over 180 deg
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
+    tilts: tuple[float, ...] = (0.0, np.deg2rad(-30.0), np.deg2rad(30.0))  # [rad] approach turned about closing
+    tilt_penalty: float = 0.1  # score factor lost at the largest tilt (reachability variants, same contacts)
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
     stroke: float = GRIPPER_STROKE  # [m] maximum opening
@@ -54,7 +56,7 @@ class AntipodalConfig:
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
     nms_translation: float = 0.02  # [m]
-    nms_rotation: float = np.deg2rad(30.0)  # [rad]
+    nms_rotation: float = np.deg2rad(20.0)  # [rad] (below the tilt step, so tilted variants survive)
     max_grasps: int = 100
     max_collision_checks: int = 120  # best candidates that reach the collision filter
     seed: int = 0
@@ -121,13 +123,14 @@ def support_plane_mask(points: np.ndarray, rng: np.random.Generator, tol: float,
         return none
     nrm = nrm[ok] / np.linalg.norm(nrm[ok], axis=1, keepdims=True)
     off = -np.sum(nrm * tri[ok, 0], axis=1)
-    dist = points @ nrm.T + off  # (M, H)
-    best = int(np.argmax(np.sum(np.abs(dist) < tol, axis=0)))
-    inl = np.abs(dist[:, best]) < tol
+    sub = points[rng.choice(m, size=min(m, 1500), replace=False)]
+    best = int(np.argmax(np.sum(np.abs(sub @ nrm.T + off) < tol, axis=0)))  # hypotheses scored on a subsample
+    dist = points @ nrm[best] + off[best]  # (M,)
+    inl = np.abs(dist) < tol
     if inl.sum() < 0.2 * m:
         return none
     dcam = off[best]  # signed distance of the camera (origin) to the plane
-    others = dist[~inl, best]
+    others = dist[~inl]
     if others.size and np.mean(np.sign(others) == np.sign(dcam)) < 0.9:
         return none
     sgn = 1.0 if dcam > 0 else -1.0
@@ -150,7 +153,7 @@ class AntipodalDetector:
             return GraspGroup()
         P = voxel_downsample(pts, cfg.voxel_size)  # (M, 3)
         tree = cKDTree(P)
-        Pc = voxel_downsample(pts, cfg.collision_voxel)  # coarser cloud for the collision filter
+        Pc = voxel_downsample(P, cfg.collision_voxel)  # coarser cloud for the collision filter
         tree_c = cKDTree(Pc)
         plane, self._plane = (support_plane_mask(P, self._rng, cfg.plane_tol) if cfg.support_plane
                           else (np.zeros(len(P), bool), None))
@@ -193,8 +196,8 @@ class AntipodalDetector:
         lo, hi = min(cfg.depths) - cfg.pad_length, max(cfg.depths)
         ps, pk = np.nonzero(valid & (x >= lo) & (x <= hi))
         pu, pv = u[ps, pk], v[ps, pk]
-        py = ca[ps] * pu[:, None] + sa[ps] * pv[:, None]  # (E, A)
-        pz = ca[ps] * pv[:, None] - sa[ps] * pu[:, None]
+        py = ca[ps] * pu[:, None] + sa[ps] * pv[:, None]  # (E, A) along closing
+        pz = ca[ps] * pv[:, None] - sa[ps] * pu[:, None]  # (E, A) along height
         e, pa = np.nonzero((np.abs(pz) <= cfg.finger_height / 2) & (np.abs(py) <= cfg.stroke / 2))
         s_, k_ = ps[e], pk[e]
         y_, z_, x_ = py[e, pa], pz[e, pa], x[s_, k_]
@@ -203,7 +206,8 @@ class AntipodalDetector:
         cand = s_ * A + pa  # pairs come out ordered by seed; order by candidate
         order = np.argsort(cand, kind="stable")
         cand, y_, z_, x_, align = cand[order], y_[order], z_[order], x_[order], align[order]
-        found = []  # (score, width, R, t, depth) per depth
+        tilts = np.asarray(cfg.tilts, dtype=np.float64)
+        found = []  # GraspNet rows per depth
         for d in cfg.depths:
             m = (x_ >= d - cfg.pad_length) & (x_ <= d)
             if not m.any():
@@ -214,9 +218,15 @@ class AntipodalDetector:
             si, ai = ids // A, ids % A
             c = ca[si, ai, None] * t1[si] + sa[si, ai, None] * t2[si]
             h = ca[si, ai, None] * t2[si] - sa[si, ai, None] * t1[si]
-            R = np.stack([a[si], c, h], axis=2)  # columns approach, closing, height
-            found.append(GraspGroup.from_parts(score, width, R, p0[si] + yc[:, None] * c,
-                                               heights=cfg.finger_height, depths=d).array)
+            t = p0[si] + yc[:, None] * c
+            # GPG-style variants: the approach turned about the closing axis keeps the same contacts
+            for phi in tilts:
+                a_t = np.cos(phi) * a[si] + np.sin(phi) * h
+                h_t = np.cos(phi) * h - np.sin(phi) * a[si]
+                R = np.stack([a_t, c, h_t], axis=2)  # columns approach, closing, height
+                keep = 1.0 - cfg.tilt_penalty * abs(phi) / max(np.abs(tilts).max(), 1e-9)
+                found.append(GraspGroup.from_parts(score * keep, width, R, t, heights=cfg.finger_height,
+                                                   depths=d).array)
         if not found:
             return GraspGroup()
         g = GraspGroup(np.concatenate(found)).sort()[: cfg.max_collision_checks]

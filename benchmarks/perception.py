@@ -1,0 +1,183 @@
+"""Perception figures: detector and fusion speed, and detector quality in the mock.
+
+Speed (synthetic, no rendering):
+  * antipodal detector on a 20k-point box-on-table cloud: median wall and CPU time;
+  * fusion of 10k new grasps into 5k occupied voxels: median time.
+Mock pipeline (848x480 MockD405 frames): per-stage timings depth -> cloud (with voxel
+downsampling) -> detection -> fusion.
+Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
+  * isolated box: the top-scoring grasp from one wrist view, executed by the approach planner,
+    lifts the box, over random box sizes/poses;
+  * ``medium`` scenes: the top-scoring grasp on the target (grasp centre inside the target's box
+    + 1 cm) from a view where the target is >= 80 % visible.
+
+Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--speed-only]``.
+Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is
+printed with the figures because the wall times depend on it.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from gpdap.perception.antipodal import AntipodalDetector  # noqa: E402
+from gpdap.perception.fusion import GraspFusion  # noqa: E402
+from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup, grasp_to_tcp_pose  # noqa: E402
+
+
+def _median_ms(fn, n):
+    wall, cpu = [], []
+    for _ in range(n):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
+
+
+# --- synthetic speed -----------------------------------------------------------------------------
+def synthetic_cloud(n=20000, seed=0):
+    """A 45x60x50 mm box on a 30x30 cm table seen from 30 cm, 35 deg off vertical, camera frame."""
+    rng = np.random.default_rng(seed)
+    size, yaw = np.array([0.045, 0.06, 0.05]), 0.4
+    faces = []
+    for ax in range(3):
+        for sgn in (1, -1):
+            if ax == 2 and sgn < 0:
+                continue
+            o = [i for i in range(3) if i != ax]
+            m = int(2e5 * size[o[0]] * size[o[1]])
+            p = np.zeros((m, 3))
+            p[:, o] = rng.uniform(-size[o] / 2, size[o] / 2, (m, 2))
+            p[:, ax] = sgn * size[ax] / 2
+            faces.append(p)
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    box = np.concatenate(faces) @ Rz.T + [0, 0, size[2] / 2]
+    tab = np.c_[rng.uniform(-0.15, 0.15, (12000, 2)), np.zeros(12000)]
+    loc = tab[:, :2] @ Rz[:2, :2]
+    tab = tab[~np.all(np.abs(loc) < size[:2] / 2, axis=1)]
+    pts = np.concatenate([box, tab]) + rng.normal(scale=0.0005, size=(len(box) + len(tab), 3))
+    pts = pts[rng.choice(len(pts), n, replace=len(pts) < n)]
+    th = np.deg2rad(35)
+    zc = np.array([np.sin(th), 0, -np.cos(th)])
+    xc = np.array([0.0, -1.0, 0.0])
+    R = np.stack([xc, np.cross(zc, xc), zc], axis=1)
+    return (pts + 0.3 * zc) @ R  # base -> camera
+
+
+def bench_speed(reps=20):
+    pts = synthetic_cloud()
+    det = AntipodalDetector()
+    det.detect(pts)
+    wall, cpu = _median_ms(lambda: det.detect(pts), reps)
+    print(f"antipodal detect, 20k points: median {wall:.1f} ms wall, {cpu:.1f} ms CPU ({len(det.detect(pts))} grasps)")
+    rng = np.random.default_rng(0)
+    ijk = np.stack(np.unravel_index(rng.permutation(8000)[:5000], (20, 20, 20)), 1)
+    base = GraspGroup.from_parts(rng.uniform(0.1, 1, 5000), 0.04, Rotation.random(5000, random_state=1).as_matrix(),
+                                 (ijk + 0.5) * 0.01)
+    new = GraspGroup.from_parts(rng.uniform(0.1, 1, 10000), 0.04, Rotation.random(10000, random_state=2).as_matrix(),
+                                rng.uniform(0, 0.2, (10000, 3)))
+    times = []
+    for _ in range(reps):
+        f = GraspFusion()
+        f.add(base)
+        t = time.perf_counter()
+        f.add(new)
+        times.append(time.perf_counter() - t)
+    print(f"fusion, 10k new grasps into 5k occupied voxels: median {1e3 * np.median(times):.2f} ms")
+
+
+# --- mock ----------------------------------------------------------------------------------------
+def look_at(target, azimuth, elevation, dist, roll=0.0):
+    """T_base_cam (OpenCV optical) at ``dist`` from ``target``, seen from the given bearing."""
+    d = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    z = -d
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1) @ Rotation.from_rotvec([0, 0, roll]).as_matrix()
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, np.asarray(target) + dist * d
+    return T
+
+
+def reach_view(world, T_base_cam, q_seed):
+    """Joint vector putting the wrist camera at T_base_cam (IK on the flange), or None."""
+    from gpdap.kinematics import solve_ik
+
+    T_flange = T_base_cam @ np.linalg.inv(world.T_flange_cam)
+    r = solve_ik(T_flange, q_seed, frame="flange", restarts=4)
+    return r.q if r.success else None
+
+
+def gripper_mask(points_cam, T_flange_cam, margin=0.01):
+    """(N,) bool: points inside the PiPER gripper (palm + fingers fully open, + margin), which the
+    wrist camera sees in every frame and a detector must not grasp."""
+    from gpdap.kinematics.model import GRIPPER_STROKE, TCP_OFFSET, finger_boxes, link_shapes
+
+    boxes = [s for s in link_shapes() if s.link == "link6" and hasattr(s, "half")] + finger_boxes(GRIPPER_STROKE)
+    lo = np.min([np.subtract(b.center, b.half) for b in boxes], axis=0) - margin
+    hi = np.max([np.add(b.center, b.half) for b in boxes], axis=0) + margin
+    hi[2] = max(hi[2], TCP_OFFSET + 0.02 + margin)
+    p = points_cam @ T_flange_cam[:3, :3].T + T_flange_cam[:3, 3]  # flange frame
+    return np.all((p >= lo) & (p <= hi), axis=1)
+
+
+class MockPipeline:
+    """depth -> cloud -> detection -> fusion on MockD405 frames, with per-stage timings."""
+
+    def __init__(self, T_flange_cam, stride=4, max_range=0.5):
+        self.T_flange_cam, self.stride, self.max_range = np.asarray(T_flange_cam), stride, max_range
+        self.detector = AntipodalDetector()
+        self.times = {"cloud": [], "detect": [], "fusion": []}
+
+    def run(self, frame, T_base_cam):
+        from gpdap.perception.pointcloud import depth_to_points
+
+        t0 = time.perf_counter()
+        pts = depth_to_points(frame.depth, frame.intrinsics, self.stride).astype(np.float64)
+        pts = pts[pts[:, 2] < self.max_range]
+        pts = pts[~gripper_mask(pts, self.T_flange_cam)]
+        t1 = time.perf_counter()
+        g = self.detector.detect(pts)
+        t2 = time.perf_counter()
+        fusion = GraspFusion()
+        gb = g.transform(T_base_cam)
+        fusion.add(gb)
+        t3 = time.perf_counter()
+        for k, dt in zip(self.times, (t1 - t0, t2 - t1, t3 - t2)):
+            self.times[k].append(dt)
+        return pts, gb
+
+    def report(self):
+        parts = [f"{k} {1e3 * np.median(v):.1f} ms" for k, v in self.times.items() if v]
+        print("  per stage (median, 848x480): " + ", ".join(parts))
+
+
+def execute_best(world, grasps, target, q_view, max_tries=10):
+    """The best-scoring grasp the arm reaches (IK of pre-grasp and grasp, either symmetric
+    reading), run through ``sim_mock.metrics.grasp_and_lift``. Returns (reason, rank tried)."""
+    from gpdap.kinematics import solve_ik
+    from sim_mock.metrics import grasp_and_lift
+
+    for i in range(min(len(grasps), max_tries)):
+        R, t, d, w = grasps.rotations[i], grasps.translations[i], grasps.depths[i], grasps.widths[i]
+        for Ri in (R, R @ FLIP_APPROACH):
+            T = grasp_to_tcp_pose(Ri, t, d)
+            pre = solve_ik(grasp_to_tcp_pose(Ri, t, d, standoff=0.08), q_view, restarts=4)
+            if pre.success and solve_ik(T, pre.q, restarts=2).success:
+                world.teleport_arm(pre.q)  # grasp_and_lift teleports to the pre-grasp from here
+                res = grasp_and_lift(world, T, float(w), target=target)
+                if res.reason != "ik_failed":
+                    return res.reason, i
+    return ("no_grasp" if len(grasps) == 0 else "ik_failed"), -1
