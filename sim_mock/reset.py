@@ -234,8 +234,12 @@ def _uniform_candidate(rng, area, size, name, rgba) -> SceneBox:
                     float(rng.uniform(-np.pi, np.pi)), rgba)
 
 
-def generate_scene(level: str, seed: int, placement: str = "reset", config: ResetConfig = DEFAULT_CONFIG) -> SceneSpec:
-    """One scene for ``level`` in {none, simple, medium, hard}, deterministic for (level, seed, placement)."""
+def generate_scene(level: str, seed: int, placement: str = "reset", config: ResetConfig = DEFAULT_CONFIG, *,
+                   T_flange_cam=None) -> SceneSpec:
+    """One scene for ``level`` in {none, simple, medium, hard}, deterministic for (level, seed, placement).
+
+    ``T_flange_cam`` (4x4): the wrist camera mount the view cone is computed for (default: the
+    mock's ``DEFAULT_T_FLANGE_CAM``; pass a hand-eye result for a real arm)."""
     if level not in LEVELS:
         raise ConfigError(f"unknown level {level!r}: expected one of {', '.join(LEVELS)}")
     if placement not in PLACEMENTS:
@@ -246,7 +250,10 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
     cfg = config
     rng = np.random.default_rng([seed, list(LEVELS).index(level), PLACEMENTS.index(placement)])
     q0 = np.asarray(cfg.initial_q, dtype=float)
-    T_base_cam = forward_kinematics(q0, "flange") @ DEFAULT_T_FLANGE_CAM
+    mount = np.asarray(DEFAULT_T_FLANGE_CAM if T_flange_cam is None else T_flange_cam, dtype=float)
+    if mount.shape != (4, 4):
+        raise ConfigError(f"T_flange_cam must be 4x4, got shape {mount.shape}")
+    T_base_cam = forward_kinematics(q0, "flange") @ mount
     cam = T_base_cam[:3, 3]
     arm = _arm_points(q0)
 
@@ -277,4 +284,4 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
         placed.append(box)
     return SceneSpec(level=level, seed=seed, placement=placement, target=target, obstacles=tuple(placed[1:]),
                      initial_q=tuple(float(v) for v in q0), T_base_cam=T_base_cam,
-                     T_flange_cam=DEFAULT_T_FLANGE_CAM, intrinsics=d405_intrinsics())
+                     T_flange_cam=mount, intrinsics=d405_intrinsics())

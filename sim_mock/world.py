@@ -233,9 +233,11 @@ class World:
     @classmethod
     def from_scene(cls, spec, T_flange_cam: np.ndarray | None = None, timestep: float = 0.002,
                    board: BoardSpec | None = None) -> "World":
-        """A World holding a :class:`sim_mock.reset.SceneSpec` (target + obstacles), the arm at
-        the scene's ``initial_q`` with the gripper open. ``world.target`` names the target box."""
-        w = cls(spec.box_specs(), T_flange_cam=T_flange_cam, timestep=timestep, board=board, target=spec.target.name)
+        """A World holding a :class:`sim_mock.scene_spec.SceneSpec` (target + obstacles), the arm
+        at the scene's ``initial_q`` with the gripper open, the camera at the scene's
+        ``T_flange_cam`` unless one is given. ``world.target`` names the target box."""
+        mount = spec.T_flange_cam if T_flange_cam is None else T_flange_cam
+        w = cls(spec.box_specs(), T_flange_cam=mount, timestep=timestep, board=board, target=spec.target.name)
         w.initial_q = np.asarray(spec.initial_q, dtype=float)
         w.reset(w.initial_q)
         return w

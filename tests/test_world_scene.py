@@ -55,6 +55,13 @@ def test_from_scene_has_every_box_at_rest_without_arm_contact():
     for b in spec.boxes:
         assert np.linalg.norm(w.box_pose(b.name)[:3, 3] - b.center) < 0.005
     w.close()
+    # a scene made for another camera mount carries it into the World
+    mount = DEFAULT_T_FLANGE_CAM.copy()
+    mount[:3, 3] += [0.0, 0.01, 0.01]
+    spec2 = generate_scene("simple", 3, T_flange_cam=mount)
+    w2 = World.from_scene(spec2)
+    np.testing.assert_allclose(w2.camera_pose(), spec2.T_base_cam, atol=1e-9)
+    assert not np.allclose(spec2.T_base_cam, spec.T_base_cam)
 
 
 def test_charuco_board_renders_at_true_scale(tmp_path):
