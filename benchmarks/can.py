@@ -101,9 +101,20 @@ def protocol_figures(n: int = 20000) -> None:
           f"ratio sdk/gpdap {e_sdk / e_ours:5.2f}x")
     print(f"decode feedback mix  (per frame): gpdap {d_ours * 1e6:6.2f} us   piper-sdk {d_sdk * 1e6:6.2f} us   "
           f"ratio sdk/gpdap {d_sdk / d_ours:5.2f}x")
+    import cantools
+
+    db = cantools.database.load_file(pp.DBC_PATH)
+
+    def dbc_decode():
+        for m in per_cycle:
+            db.decode_message(m.arbitration_id, m.data)
+
+    d_dbc = _timeit(dbc_decode, n // 20) / len(per_cycle)
     budget = 3 * e_ours + 15.2 * d_ours
     print(f"one 200 Hz cycle (3 frames out, ~15.2 in): gpdap {budget * 1e6:.0f} us = {budget / 0.005 * 100:.1f} % "
           f"of the 5 ms budget (piper-sdk parser {(3 * e_sdk + 15.2 * d_sdk) / 0.005 * 100:.1f} %)")
+    print(f"the same feedback through gpdap/drivers/piper.dbc with cantools: {d_dbc * 1e6:.2f} us per frame = "
+          f"{15.2 * d_dbc / 0.005 * 100:.1f} % of the 5 ms budget (gpdap decodes with struct; the DBC is for CAN tools)")
 
 
 def _smooth_motion(q0: np.ndarray, seconds: float, dt: float = 0.005) -> np.ndarray:

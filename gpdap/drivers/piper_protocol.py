@@ -22,12 +22,17 @@ Encoding rounds to the nearest wire unit and raises :class:`gpdap.errors.ConfigE
 does not fit its field (nothing wraps). ``decode`` turns an arm->host frame into a feedback
 dataclass (unknown IDs -> ``None``); ``decode_command`` does the same for host->arm frames (the
 mock firmware's side).
+
+``piper.dbc`` (next to this file, ``DBC_PATH``) describes the same 38 frames for standard CAN tools
+(``candump can0 | python -m cantools decode gpdap/drivers/piper.dbc``); ``tests/test_protocol_dbc.py``
+checks that both read and write the same bytes. The driver itself decodes with ``struct``.
 """
 from __future__ import annotations
 
 import math
 import struct
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
 
@@ -222,45 +227,45 @@ class FirmwareChunk:
 
 
 def _d_status(i, d):
-    return ArmStatus(*_S_STATUS.unpack(d))
+    return ArmStatus(*_S_STATUS.unpack_from(d))
 
 
 def _d_end_pose(i, d):
-    a, b = _S_II.unpack(d)
+    a, b = _S_II.unpack_from(d)
     part = i - 0x2A2
     return EndPosePart(part, a * (1e-6 if part < 2 else _MDEG), b * (1e-6 if part == 0 else _MDEG))
 
 
 def _d_joints(i, d):
-    a, b = _S_II.unpack(d)
+    a, b = _S_II.unpack_from(d)
     return JointFeedback(i - 0x2A5, a * _MDEG, b * _MDEG)
 
 
 def _d_gripper(i, d):
-    w, e, s = _S_GRIP_FB.unpack(d)
+    w, e, s = _S_GRIP_FB.unpack_from(d)
     return GripperFeedback(w * 1e-6, e * 1e-3, s)
 
 
 def _d_high(i, d):
-    v, c, p = _S_HIGH.unpack(d)
+    v, c, p = _S_HIGH.unpack_from(d)
     return MotorHighSpeed(i - 0x250, v * 1e-3, c * 1e-3, p * 1e-3)
 
 
 def _d_low(i, d):
-    v, t, mt, s, c = _S_LOW.unpack(d)
+    v, t, mt, s, c = _S_LOW.unpack_from(d)
     return MotorLowSpeed(i - 0x260, v * 0.1, float(t), float(mt), s, c * 1e-3)
 
 
 def _d_limits(i, d):
-    m, hi, lo, v = _S_LIMITS.unpack(d)
+    m, hi, lo, v = _S_LIMITS.unpack_from(d)
     return MotorLimits(m, hi * _DDEG, lo * _DDEG, v * 1e-3)
 
 
 _DECODERS = {ID_STATUS: _d_status, ID_GRIPPER: _d_gripper, ID_MOTOR_LIMITS: _d_limits,
-             ID_MOTOR_MAX_ACC: lambda i, d: MotorMaxAcc(d[0], _S_ACC.unpack(d)[1] * 0.01),
+             ID_MOTOR_MAX_ACC: lambda i, d: MotorMaxAcc(d[0], _S_ACC.unpack_from(d)[1] * 0.01),
              ID_ACK: lambda i, d: SetAck(d[0], d[1]),
              ID_COLLISION_LEVELS: lambda i, d: CollisionLevels(tuple(d[:6])),
-             ID_FIRMWARE: lambda i, d: FirmwareChunk(bytes(d))}
+             ID_FIRMWARE: lambda i, d: FirmwareChunk(bytes(d[:8]))}
 _DECODERS.update({i: _d_end_pose for i in ID_END_POSE})
 _DECODERS.update({i: _d_joints for i in ID_JOINTS})
 _DECODERS.update({i: _d_high for i in ID_MOTOR_HIGH})
@@ -273,7 +278,7 @@ def decode(msg: can.Message):
     f = _DECODERS.get(msg.arbitration_id)
     if f is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or len(msg.data) < 8:
         return None
-    return f(msg.arbitration_id, bytes(msg.data[:8]))
+    return f(msg.arbitration_id, msg.data)
 
 
 # --- feedback encoders (the mock firmware's side) ------------------------------------------------
@@ -523,28 +528,28 @@ def encode_firmware_query() -> can.Message:
 
 
 def _c_cart(i, d):
-    a, b = _S_II.unpack(d)
+    a, b = _S_II.unpack_from(d)
     part = i - 0x152
     return CartesianTarget(part, a * (1e-6 if part < 2 else _MDEG), b * (1e-6 if part == 0 else _MDEG))
 
 
 def _c_joint(i, d):
-    a, b = _S_II.unpack(d)
+    a, b = _S_II.unpack_from(d)
     return JointTarget(i - 0x155, a * _MDEG, b * _MDEG)
 
 
 def _c_gripper(i, d):
-    w, e, c, z = _S_GRIP_CMD.unpack(d)
+    w, e, c, z = _S_GRIP_CMD.unpack_from(d)
     return GripperCommand(w * 1e-6, e * 1e-3, c, z)
 
 
 _CMD_DECODERS = {
-    ID_MOTION_CTRL_1: lambda i, d: MotionCtrl1(*_S_3B.unpack(d)),
-    ID_MOTION_CTRL_2: lambda i, d: MotionCtrl2(*_S_CTRL2.unpack(d)),
+    ID_MOTION_CTRL_1: lambda i, d: MotionCtrl1(*_S_3B.unpack_from(d)),
+    ID_MOTION_CTRL_2: lambda i, d: MotionCtrl2(*_S_CTRL2.unpack_from(d)),
     ID_GRIPPER_CTRL: _c_gripper,
     ID_MOTOR_ENABLE: lambda i, d: MotorEnable(d[0], d[1] == ENABLE),
     ID_LIMIT_QUERY: lambda i, d: LimitQuery(d[0], d[1]),
-    ID_PARAM_QUERY: lambda i, d: ParamQuery(*_S_PARAM.unpack(d)),
+    ID_PARAM_QUERY: lambda i, d: ParamQuery(*_S_PARAM.unpack_from(d)),
     ID_COLLISION_CONFIG: lambda i, d: CollisionConfig(tuple(d[:6])),
     ID_FIRMWARE: lambda i, d: FirmwareQuery() if d[0] == 0x01 else None,
 }
@@ -557,4 +562,8 @@ def decode_command(msg: can.Message):
     f = _CMD_DECODERS.get(msg.arbitration_id)
     if f is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or len(msg.data) < 8:
         return None
-    return f(msg.arbitration_id, bytes(msg.data[:8]))
+    return f(msg.arbitration_id, msg.data)
+
+
+# The same frames as a DBC database, for standard CAN tools (cantools, SavvyCAN, candump | cantools decode).
+DBC_PATH = Path(__file__).with_name("piper.dbc")
