@@ -62,11 +62,14 @@ def occlusion_table(n: int, console: Console) -> None:
 
 
 def _time(fn, reps: int) -> float:
+    """Median wall time of one call [ms] (the median resists other processes on a shared machine)."""
     fn()  # warm-up (GL context, caches)
-    t0 = time.perf_counter()
+    ts = []
     for _ in range(reps):
+        t0 = time.perf_counter()
         fn()
-    return (time.perf_counter() - t0) / reps * 1e3
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
 
 
 def camera_table(console: Console, reps: int) -> None:
@@ -76,7 +79,7 @@ def camera_table(console: Console, reps: int) -> None:
         from gpdap.perception import pointcloud
     except ImportError:
         pointcloud = None
-    t = Table(title=f"Mock D405 per frame, hard scene ({reps} frames each)")
+    t = Table(title=f"Mock D405 per frame, hard scene (median of {reps} frames)")
     for c in ("resolution", "raw render RGB+depth [ms]", "MockD405.read (noise) [ms]", "segmentation [ms]", "point cloud [ms]"):
         t.add_column(c, justify="right")
     for res in RESOLUTIONS:
@@ -99,11 +102,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=200, help="seeds per level and placement (default 200)")
     ap.add_argument("--frames", type=int, default=40, help="frames timed per resolution (default 40)")
+    ap.add_argument("--camera-only", action="store_true", help="only the per-frame timings")
     args = ap.parse_args()
     console = Console()
     console.print(f"cpu cores: {os.cpu_count()}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
     camera_table(console, args.frames)
-    occlusion_table(args.seeds, console)
+    if not args.camera_only:
+        occlusion_table(args.seeds, console)
 
 
 if __name__ == "__main__":

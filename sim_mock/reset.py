@@ -4,23 +4,29 @@ Rules (placement ``"reset"``), all in the base frame, boxes resting on the table
 
 1. Farthest target: a bearing from the base is sampled inside the square target region; along
    it the target goes to the farthest distance at which a grasp of it is still reachable by IK
-   (:func:`gpdap.kinematics.solve_ik`, bisection to 5 mm), backed off by a sampled 0..2 cm.
+   (:func:`gpdap.kinematics.solve_ik` on :func:`grasp_candidates`, bisection to 5 mm), backed
+   off by a sampled 0..3 cm. The default square (x 0.40..0.64 m, y -0.12..0.12 m) lies in the
+   initial camera's view and within the D405's 50 cm depth range; the PiPER reaches all of it
+   with a tilted grasp, so the target mostly lands near the square's far side.
 2. View cone: the largest obstacle is placed on the plane z = h (its own height) where that plane
    cuts the view cone from the initial wrist camera to the target (apex at the camera, through
    the target's bounding sphere): the ray from the camera to a sampled aim point low on the
    target crosses z = h inside the obstacle's top face, so the obstacle stands between camera
-   and target.
+   and target (half the attempts; then rule 3's corridor).
 3. Size order: the remaining obstacles, largest (volume) first, are placed in the corridor
    between the robot and the target (closer to the robot than the target, near the
    camera-target line), never overlapping the robot (its base and its links at ``initial_q``),
-   the target or each other (footprints at least ``gap`` apart).
+   the target or each other (footprints at least ``gap`` apart). The corridor starts a little
+   before the point where the line of sight has come down to the obstacle's height, so each
+   obstacle can block it; after 3/4 of the attempts anywhere in ``obstacle_area`` is accepted.
 
 Placement ``"random"`` is the ablation's plain random placement: the target anywhere reachable
-in the square region, obstacles uniformly in the same region; only overlaps are refused (so the
-physics stays sane), occlusion is not considered.
+in the square region, obstacles uniformly in the same region (in ``obstacle_area`` after 3/4 of
+the attempts); only overlaps are refused (so the physics stays sane), occlusion is not considered.
 
 Levels: none / simple / medium / hard = 0 / 2 / 3 / 5 obstacles. The initial view is the fixed
-configuration ``READY_Q``; the camera mount is the mock's ``DEFAULT_T_FLANGE_CAM``.
+configuration ``READY_Q``; the camera mount is the mock's ``DEFAULT_T_FLANGE_CAM`` unless
+``generate_scene(..., T_flange_cam=)`` gives another.
 """
 from __future__ import annotations
 
@@ -269,7 +275,8 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
         box = None
         for attempt in range(cfg.max_tries):
             if placement == "random":
-                cand = _uniform_candidate(rng, region, size, name, rgba)
+                cand = _uniform_candidate(rng, region if attempt < cfg.max_tries * 3 // 4 else cfg.obstacle_area,
+                                          size, name, rgba)
             elif k == 0 and attempt < cfg.max_tries // 2:
                 cand = _cone_candidate(rng, cam, target, size, name, rgba)
             elif attempt < cfg.max_tries * 3 // 4:
