@@ -89,7 +89,7 @@ class MockPiper:
         else:
             self.clock = clock if clock is not None else SimClock()
         self.faults = MockFaults()
-        self.lock = threading.RLock()
+        self.lock = getattr(world, "lock", None) or threading.RLock()  # the World's own lock when it has one
         self._rng = np.random.default_rng(seed)
         self._bus: can.BusABC | None = None
         self._thread: threading.Thread | None = None
@@ -117,15 +117,21 @@ class MockPiper:
         self._t_next = None
 
     def reset(self, q, gripper_width: float = GRIPPER_STROKE) -> None:
-        """Teleport the arm to ``q`` (6,) [rad] (``World.reset``) and hold it there: the firmware's
-        targets and set-points follow, so an enabled arm stays put. Latched e-stop/collision clear."""
+        """``World.reset(q, gripper_width)`` (boxes back to their specs too) and hold the arm there;
+        latched e-stop / collision / over-limit states clear. Enable state and modes are kept.
+
+        Calling ``World.reset`` or ``World.teleport_arm`` directly works too: the next firmware cycle
+        sees the joints moved without physics and makes the new pose its set-point and target."""
         with self.lock:
             self.world.reset(q, gripper_width)
-            self.physics.sync()
-            self._target = self.physics.qpos()
-            self._gripper_target = float(gripper_width)
-            self._partial = [None, None, None]
+            self._sync_to_world()
             self.estop = self.collision = self.over_limit_target = False
+
+    def _sync_to_world(self) -> None:
+        self.physics.sync()
+        self._target = self.physics.qpos()
+        self._gripper_target = self.world.gripper_width()
+        self._partial = [None, None, None]
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> "MockPiper":
@@ -191,9 +197,11 @@ class MockPiper:
             if self.faults.bus_off:
                 self._go_bus_off()
                 return
+            ph = self.physics
+            if ph.teleported():  # World.reset / teleport_arm from outside: hold the new pose
+                self._sync_to_world()
             while (msg := self._bus.recv(timeout=0.0)) is not None:
                 self._handle(msg, t)
-            ph = self.physics
             ph.set_speed_limit(JOINT_MAX_VELOCITY * self.speed_percent / 100.0)
             hold = self.estop or self.collision
             ph.control(self._target, self.gripper_enabled, self._gripper_target, estop=self.estop, hold=hold)

@@ -54,6 +54,7 @@ class ArmPhysics:
         self.vmax = JOINT_MAX_VELOCITY.copy()
         self.sp = world.arm_qpos()  # (6,) [rad] set-point at the end of the current cycle
         self._sp0 = self.sp.copy()
+        self._q_after = self.sp.copy()  # joints after the last physics step (teleport detection)
         self._qd_sp = np.zeros(6)
         self._carry = 0.0
         self._gripper_on = False
@@ -97,6 +98,7 @@ class ArmPhysics:
     def sync(self) -> None:
         """Set-points to the current joint positions (after the World was reset)."""
         self.sp = self._sp0 = self.qpos()
+        self._q_after = self.sp.copy()
         self._qd_sp[:] = 0.0
         self._carry = 0.0
 
@@ -136,6 +138,12 @@ class ArmPhysics:
             sp = self._sp0 + a * (self.sp - self._sp0)
             d.ctrl[self._act] = np.where(live, sp + (ff + d.qfrc_bias[self._dadr]) / self.kp, 0.0)
             mujoco.mj_step(self.model, d)
+        self._q_after = self.qpos()
+
+    def teleported(self) -> bool:
+        """True when the joints moved since the last :meth:`advance` without the physics (someone
+        called ``World.reset`` / ``World.teleport_arm``)."""
+        return bool(np.any(np.abs(self.qpos() - self._q_after) > 1e-9))
 
     def _apply_gains(self) -> None:
         m = self.model

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gpdap.drivers import piper_protocol as pp
-from gpdap.drivers.piper import PiperArm
+from gpdap.drivers.piper import PiperArm, PiperConfig
 from gpdap.errors import DriverInitError, DriverOperationError, DriverTimeoutError
 from gpdap.kinematics.model import READY_Q
 from gpdap.kinematics.trajectory import plan_joint_trajectory
@@ -142,7 +142,8 @@ def test_connect_errors_name_the_cause():
 def test_ctrl_c_during_a_realtime_stream_stops_the_arm():
     ch = _ch()
     with MockPiper(ch, realtime=True, enabled=True) as mock:
-        arm = PiperArm(ch, "virtual").connect()
+        # a generous watchdog: this test is about Ctrl-C, and the shared test machine can stall a thread
+        arm = PiperArm(ch, "virtual", config=PiperConfig(watchdog=0.5)).connect()
         try:
             arm.enable()
             traj = plan_joint_trajectory(arm.state.q, READY_Q)
@@ -158,3 +159,20 @@ def test_ctrl_c_during_a_realtime_stream_stops_the_arm():
             assert t_stop is not None and late == [] and 0 < n_joint < len(traj.q)
         finally:
             arm.disconnect()
+
+
+def test_ctrl_c_on_the_simulated_clock_is_deterministic(rig):
+    mock, arm = rig
+    traj = stream_long(arm)
+    t_int = arm.clock.now() + 0.1
+
+    def ctrl_c(t):
+        if t >= t_int:
+            mock.clock.detach(ctrl_c)
+            raise KeyboardInterrupt
+    mock.clock.attach(ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        arm.stream(traj)
+    arm.wait(0.02)
+    n_joint, t_stop, late = after(mock, 0.0)
+    assert mock.estop and t_stop is not None and late == []

@@ -141,3 +141,13 @@ def test_collision_with_a_box_is_reported_and_stops_the_driver():
             assert st.arm_status in (7, 1)  # collision, then the driver's damped stop
             assert any(s & 0x10 for s in st.motor_status) or st.arm_status == 1
             assert mock.collision
+
+
+def test_world_teleport_from_outside_is_held(client):
+    mock = client.mock
+    q = READY_Q + np.array([0.4, 0.1, -0.2, 0.3, 0.2, -0.5])
+    with mock.lock:
+        mock.world.teleport_arm(q)
+    client.run(0.5)
+    np.testing.assert_allclose(client.q(), q, atol=np.deg2rad(0.2))  # enabled servos hold the new pose
+    assert client.last(pp.ArmStatus).arm_status == 0
