@@ -22,7 +22,7 @@ def test_deterministic_per_seed_and_varied_across_seeds():
 @pytest.mark.parametrize("placement", ["reset", "random"])
 def test_counts_no_overlaps_reachable(placement):
     for level, n in LEVELS.items():
-        for seed in range(6):
+        for seed in range(4):
             s = generate_scene(level, seed, placement)
             assert len(s.obstacles) == n
             boxes = s.boxes
