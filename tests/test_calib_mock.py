@@ -98,3 +98,38 @@ def test_cli_input_errors(tmp_path, capsys):
     assert main(["calibrate", "--print-board", str(tmp_path / "board.pdf")]) == 0
     assert (tmp_path / "board.pdf").read_bytes()[:4] == b"%PDF"
     assert main(["calibrate", "--print-board", str(tmp_path / "board.jpg")]) == 1
+
+
+def test_confirm_can_cancel_before_any_move_and_manual_mode_captures_what_it_is_given():
+    from gpdap.calibration.poses import plan_poses
+    from gpdap.drivers.piper_protocol import JointTarget
+
+    asked = []
+
+    def refuse(what, Q):
+        asked.append((what, Q.shape))
+        raise KeyboardInterrupt("operator said no")
+
+    with MockRig(BOARD, seed=1) as rig:
+        q_home = rig.joints()
+        with pytest.raises(KeyboardInterrupt):
+            run_calibration(rig, BOARD, RunConfig(n_poses=8), confirm=refuse)
+        assert asked == [("survey", (1, 6))]
+        assert not any(isinstance(c, JointTarget) for _, c in rig.mock.received)  # nothing was commanded
+        assert np.allclose(rig.joints(), q_home, atol=1e-3)
+        # Manual: the "operator" puts the arm somewhere (here: through the driver) and presses Enter;
+        # the run captures the joints it measures there, and stops when told.
+        Q = plan_poses(5, BOARD, rig.truth_T_base_board, rig.truth_T_flange_cam, rig.intrinsics, q_home,
+                       collision=CollisionChecker(), seed=2).q
+
+        def operator(i, n):
+            if i > len(Q):
+                return False
+            rig.move_to(Q[i - 1])
+            return True
+
+        res = run_calibration(rig, BOARD, RunConfig(n_poses=8), manual=operator)
+    assert len(res.samples) == 5 and not res.refined
+    assert np.abs(np.array([s.q for s in res.samples]) - Q).max() < np.deg2rad(0.5)
+    t_err, r_err = pose_error(res.calibration.T_flange_cam, DEFAULT_T_FLANGE_CAM)
+    assert t_err < 2e-3 and r_err < 0.3

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from gpdap.calibration.io import DEFAULT_CALIBRATION_PATH, METHODS
+from gpdap.calibration.io import DEFAULT_CALIBRATION_PATH
 from gpdap.errors import CalibrationError, ConfigError
 
 HELP = """Hand-eye calibration of the wrist camera (eye-in-hand, ChArUco board).
@@ -205,5 +205,3 @@ def command(backend, n_poses, board_path, out, force, manual, mock_mount, seed, 
     if refusal is not None:
         raise refusal
 
-
-assert set(METHODS) == {"tsai", "park", "horaud", "andreff", "daniilidis"}
