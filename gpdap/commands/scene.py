@@ -84,6 +84,9 @@ def _summary(spec) -> str:
         lines.append(f"  {b.name:<11} centre ({c[0]:+.3f}, {c[1]:+.3f}, {c[2]:.3f}) m  "
                      f"size {s[0]:.3f} x {s[1]:.3f} x {s[2]:.3f} m  yaw {b.yaw:+.3f} rad")
     lines.append("  initial_q  " + " ".join(f"{v:+.3f}" for v in spec.initial_q) + " rad")
+    p, z, k = spec.T_base_cam[:3, 3], spec.T_base_cam[:3, 2], spec.intrinsics
+    lines.append(f"  camera     at ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:.3f}) m looking ({z[0]:+.2f}, {z[1]:+.2f}, {z[2]:+.2f}); "
+                 f"{k.width}x{k.height} fx {k.fx:.1f} fy {k.fy:.1f} cx {k.cx:.1f} cy {k.cy:.1f}")
     return "\n".join(lines)
 
 
