@@ -11,7 +11,9 @@ Firmware behaviour modelled (see ``tests/test_firmware_*.py``):
 
 * motors enable/disable per motor (0x471); a disabled joint has no torque and falls under gravity;
 * 0x151 control/move mode and speed percentage: joint targets (0x155-0x157) move the arm only in
-  CAN mode + MOVE J, and the internal set-point moves at most ``speed% x`` the rated joint speed;
+  CAN mode + MOVE J, Cartesian flange targets (0x152-0x154) only in MOVE P / MOVE L (through
+  ``gpdap.kinematics.ik``; no solution -> arm_status 2; MOVE L is not a straight line here), and the
+  internal set-point moves at most ``speed% x`` the rated joint speed;
 * 0x150 e-stop = damped stop (no stiffness, strong damping: the arm sinks slowly), 0x150 resume =
   motors off (the arm DROPS), errors cleared, standby;
 * a target beyond a joint limit is refused and reported as arm_status 4 (target over limit); a joint
@@ -113,6 +115,8 @@ class MockPiper:
         self._gripper_target = self.world.gripper_width()
         self._target = self.world.arm_qpos()
         self._partial = [None, None, None]
+        self._cart_partial = [None, None, None]
+        self.no_ik = False
         self._cycle = 0
         self._t_next = None
 
@@ -125,7 +129,7 @@ class MockPiper:
         with self.lock:
             self.world.reset(q, gripper_width)
             self._sync_to_world()
-            self.estop = self.collision = self.over_limit_target = False
+            self.estop = self.collision = self.over_limit_target = self.no_ik = False
 
     def _sync_to_world(self) -> None:
         self.physics.sync()
@@ -233,13 +237,19 @@ class MockPiper:
                 q = np.array([v for p in self._partial for v in p])
                 self._partial = [None, None, None]
                 self._joint_target(q)
+        elif isinstance(cmd, pp.CartesianTarget):
+            self._cart_partial[cmd.part] = (cmd.first, cmd.second)
+            if cmd.part == 2 and all(p is not None for p in self._cart_partial):
+                pose = [v for p in self._cart_partial for v in p]
+                self._cart_partial = [None, None, None]
+                self._cartesian_target(pose)
         elif isinstance(cmd, pp.MotionCtrl2):
             self.ctrl_mode, self.move_mode, self.speed_percent = cmd.ctrl_mode, cmd.move_mode, cmd.speed_percent
         elif isinstance(cmd, pp.MotionCtrl1):
             if cmd.estop == pp.ESTOP:
                 self.estop = True
             elif cmd.estop == pp.RESUME:
-                self.estop = self.collision = self.over_limit_target = False
+                self.estop = self.collision = self.over_limit_target = self.no_ik = False
                 self.ctrl_mode = 0
                 ph.set_enabled(np.zeros(6, bool))
                 self.gripper_enabled = False
@@ -267,13 +277,30 @@ class MockPiper:
             self.collision_levels = list(cmd.levels)
             self._send_now([pp.encode_ack(pp.ID_COLLISION_CONFIG)])
 
+    def _cartesian_target(self, pose) -> None:
+        """MOVE P / MOVE L: a flange pose (x, y, z [m], rx, ry, rz [rad], R = Rz Ry Rx) -> IK -> joint
+        target. (MOVE L is executed like MOVE P: joint-interpolated, not on a straight line.)"""
+        if self.ctrl_mode != pp.CAN_MODE or self.move_mode not in (0, 2) or self.estop or self.collision:
+            return
+        from scipy.spatial.transform import Rotation
+
+        from gpdap.kinematics.ik import solve_ik
+
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("xyz", pose[3:]).as_matrix()
+        T[:3, 3] = pose[:3]
+        res = solve_ik(T, self.physics.qpos(), frame="flange")
+        self.no_ik = not res.success
+        if res.success:
+            self._target = np.asarray(res.q, float)
+
     def _joint_target(self, q: np.ndarray) -> None:
         if self.ctrl_mode != pp.CAN_MODE or self.move_mode != pp.MOVE_J or self.estop or self.collision:
             return
         if np.any(q < JOINT_LOWER - 1e-6) or np.any(q > JOINT_UPPER + 1e-6):
             self.over_limit_target = True  # refused: the arm holds its last valid target
             return
-        self.over_limit_target = False
+        self.over_limit_target = self.no_ik = False
         self._target = q
 
     # --- feedback ----------------------------------------------------------------------------------
@@ -286,6 +313,8 @@ class MockPiper:
             return 7
         if self.over_limit_target:
             return 4
+        if self.no_ik:
+            return 2
         return 0
 
     def err_code(self) -> int:

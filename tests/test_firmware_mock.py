@@ -151,3 +151,20 @@ def test_world_teleport_from_outside_is_held(client):
     client.run(0.5)
     np.testing.assert_allclose(client.q(), q, atol=np.deg2rad(0.2))  # enabled servos hold the new pose
     assert client.last(pp.ArmStatus).arm_status == 0
+
+
+def test_move_p_cartesian_target_goes_through_ik(client):
+    from scipy.spatial.transform import Rotation
+
+    from gpdap.kinematics.fk import forward_kinematics
+
+    q_goal = READY_Q + np.array([0.3, 0.1, -0.1, 0.2, 0.1, -0.3])
+    T = forward_kinematics(q_goal, "flange")
+    pose = [*T[:3, 3], *Rotation.from_matrix(T[:3, :3]).as_euler("xyz")]
+    client.send(pp.encode_mode(move_mode=0), pp.encode_cartesian_target(pose))
+    client.run(1.5)
+    T_got = forward_kinematics(client.q(), "flange")
+    assert np.linalg.norm(T_got[:3, 3] - T[:3, 3]) < 1e-3 and client.last(pp.ArmStatus).arm_status == 0
+    client.send(pp.encode_cartesian_target([2.0, 0, 0.3, 0, 0, 0]))  # 2 m away: out of reach
+    client.run(0.05)
+    assert client.last(pp.ArmStatus).arm_status == 2  # no IK solution
