@@ -181,3 +181,121 @@ def execute_best(world, grasps, target, q_view, max_tries=10):
                 if res.reason != "ik_failed":
                     return res.reason, i
     return ("no_grasp" if len(grasps) == 0 else "ik_failed"), -1
+
+
+def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
+    """A reachable wrist view looking at ``center`` from the robot's side (and, with
+    ``min_visible``, seeing at least that fraction of the target). Returns q or None."""
+    from gpdap.kinematics import READY_Q
+    from sim_mock.metrics import visibility
+
+    toward_base = np.arctan2(-center[1], -center[0])
+    for _ in range(tries):
+        T = look_at(center, toward_base + rng.uniform(-0.6, 0.6), np.deg2rad(rng.uniform(40, 75)),
+                    rng.uniform(0.2, 0.32), roll=rng.uniform(-0.3, 0.3))
+        q = reach_view(world, T, READY_Q)
+        if q is None:
+            continue
+        world.teleport_arm(q)
+        if min_visible <= 0 or visibility(world, target).fraction >= min_visible:
+            return q
+    return None
+
+
+def _trial(world, q, pipe, target, seed, roi=None):
+    from gpdap.kinematics import forward_kinematics
+    from sim_mock.camera import MockD405
+
+    world.teleport_arm(q)
+    world.step(1)
+    cam = MockD405(world, seed=seed)
+    cam.connect()
+    frame = cam.read()
+    T_base_cam = forward_kinematics(q, "flange") @ world.T_flange_cam
+    _, g = pipe.run(frame, T_base_cam)
+    if roi is not None:
+        g = g[roi(g.translations)]
+    return execute_best(world, g, target, q)
+
+
+def bench_isolated(n, seed=0):
+    """Random box sizes/poses (reachable, as the reset module judges it), one view each."""
+    from sim_mock.reset import DEFAULT_CONFIG, is_reachable
+    from sim_mock.world import BoxSpec, World
+
+    cfg = DEFAULT_CONFIG
+    rng = np.random.default_rng(seed)
+    pipe, outcomes, ranks = None, [], []
+    for i in range(n):
+        while True:
+            size = (rng.uniform(*cfg.target_side), rng.uniform(*cfg.target_side), rng.uniform(*cfg.target_height))
+            c = (rng.uniform(0.3, 0.6), rng.uniform(-0.2, 0.2), size[2] / 2)
+            yaw = rng.uniform(-np.pi, np.pi)
+            if is_reachable(c, size, yaw):
+                break
+        world = World(boxes=(BoxSpec("target", c, size, yaw, (0.85, 0.1, 0.1, 1.0)),), target="target")
+        pipe = pipe or MockPipeline(world.T_flange_cam)
+        q = _view_for(world, np.array(c), rng)
+        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, "target", i)
+        if os.environ.get("PERCEPTION_VERBOSE"):
+            print(f"  box {i}: size {np.round(size, 3)} at {np.round(c[:2], 3)} yaw {yaw:+.2f}: {reason} (rank {rank})")
+        outcomes.append(reason)
+        ranks.append(rank)
+        world.close()
+    _summary(f"isolated box, {n} random sizes/poses", outcomes, ranks)
+    pipe.report()
+
+
+def bench_scenes(n, level="medium", seed=0):
+    """``level`` scenes from the reset module; a view with the target >= 80 % visible; grasps whose
+    centre is inside the target box (+1 cm)."""
+    from sim_mock.reset import generate_scene
+    from sim_mock.world import World
+
+    rng = np.random.default_rng(seed)
+    pipe, outcomes, ranks = None, [], []
+    for i in range(n):
+        spec = generate_scene(level, seed=1000 + i)
+        world = World.from_scene(spec)
+        pipe = pipe or MockPipeline(world.T_flange_cam)
+        tb = spec.target
+        q = _view_for(world, np.array(tb.center), rng, tries=20, min_visible=0.8, target=world.target)
+        c, s = np.cos(tb.yaw), np.sin(tb.yaw)
+
+        def inside(p, tb=tb, c=c, s=s):
+            d = p - np.asarray(tb.center)
+            local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+            return np.all(np.abs(local) <= np.asarray(tb.size) / 2 + 0.01, axis=1)
+
+        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, world.target, i, roi=inside)
+        outcomes.append(reason)
+        ranks.append(rank)
+        world.close()
+    _summary(f"{level} scenes, target >= 80 % visible, {n} scenes", outcomes, ranks)
+    pipe.report()
+
+
+def _summary(title, outcomes, ranks):
+    n = len(outcomes)
+    lifted = outcomes.count("lifted")
+    counts = ", ".join(f"{k} {outcomes.count(k)}" for k in sorted(set(outcomes)))
+    first = sum(1 for o, r in zip(outcomes, ranks) if o == "lifted" and r == 0)
+    print(f"{title}: lifted {lifted}/{n} = {100 * lifted / max(n, 1):.0f} % ({counts}); "
+          f"the top-scoring grasp itself was reachable and lifted in {first}/{n}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--boxes", type=int, default=50, help="isolated-box trials")
+    ap.add_argument("--scenes", type=int, default=20, help="medium-scene trials")
+    ap.add_argument("--speed-only", action="store_true")
+    args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    bench_speed()
+    if not args.speed_only:
+        bench_isolated(args.boxes)
+        bench_scenes(args.scenes)
+
+
+if __name__ == "__main__":
+    main()

@@ -40,8 +40,8 @@ class AntipodalConfig:
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing-axis turns over 180 deg
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
-    tilts: tuple[float, ...] = (0.0, np.deg2rad(-30.0), np.deg2rad(30.0))  # [rad] approach turned about closing
-    tilt_penalty: float = 0.1  # score factor lost at the largest tilt (reachability variants, same contacts)
+    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -25.0, 25.0, -50.0, 50.0]))  # [rad] approach turned about closing
+    view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
     stroke: float = GRIPPER_STROKE  # [m] maximum opening
@@ -219,14 +219,16 @@ class AntipodalDetector:
             c = ca[si, ai, None] * t1[si] + sa[si, ai, None] * t2[si]
             h = ca[si, ai, None] * t2[si] - sa[si, ai, None] * t1[si]
             t = p0[si] + yc[:, None] * c
-            # GPG-style variants: the approach turned about the closing axis keeps the same contacts
+            ray = t / np.linalg.norm(t, axis=1, keepdims=True)  # camera -> grasp
+            # GPG-style variants: the approach turned about the closing axis keeps the same contacts;
+            # approaches along the camera's line of sight are preferred (the wrist got there)
             for phi in tilts:
                 a_t = np.cos(phi) * a[si] + np.sin(phi) * h
                 h_t = np.cos(phi) * h - np.sin(phi) * a[si]
                 R = np.stack([a_t, c, h_t], axis=2)  # columns approach, closing, height
-                keep = 1.0 - cfg.tilt_penalty * abs(phi) / max(np.abs(tilts).max(), 1e-9)
-                found.append(GraspGroup.from_parts(score * keep, width, R, t, heights=cfg.finger_height,
-                                                   depths=d).array)
+                view = np.clip(np.sum(a_t * ray, axis=1), 0.0, 1.0)
+                found.append(GraspGroup.from_parts(score * (1.0 - cfg.view_weight * (1.0 - view)), width, R, t,
+                                                   heights=cfg.finger_height, depths=d).array)
         if not found:
             return GraspGroup()
         g = GraspGroup(np.concatenate(found)).sort()[: cfg.max_collision_checks]
