@@ -35,8 +35,8 @@ def test_doctor_faulty_mock_names_each_fault():
     ch = f"doc-{uuid.uuid4().hex[:8]}"
     with MockPiper(ch, realtime=True, enabled=True) as mock:
         mock.faults.arm_status, mock.faults.err_code = 7, 0x0200
-        mock.faults.drop_fraction = 0.6
-        rows = rows_by_name(check_arm("virtual", ch, window=0.3))
+        mock.faults.drop_fraction = 0.5
+        rows = rows_by_name(check_arm("virtual", ch, window=0.5))
     assert rows["arm status"].status == "fail" and "collision" in rows["arm status"].detail
     assert "J2 over angle limit" in rows["arm status"].detail and rows["arm status"].fix
     assert rows["feedback rates"].status == "warn" and rows["feedback rates"].fix

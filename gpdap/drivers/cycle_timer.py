@@ -1,8 +1,9 @@
 """A loop timer that paces a control loop on a fixed grid, counts overruns and summarises jitter.
 
 After LeRobot's ``utils/cycle_timer.py``, but the grid never moves: cycle ``k`` is due at
-``t0 + k * period``. A wake-up later than a whole period past its slot counts the skipped slots as
-missed cycles and waits for the next free slot on the same grid (it does not re-anchor)::
+``t0 + k * period``. A slot already past is run at once; when it is more than a whole period
+late, the slots wholly missed are skipped and counted, and the loop runs the latest due slot now
+-- it never re-anchors, so the next wake-ups fall on the original grid::
 
     timer = CycleTimer(0.005, clock)
     for k in range(n):
