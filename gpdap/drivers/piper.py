@@ -382,6 +382,8 @@ class PiperArm:
         """Send joint targets at 1/dt (200 Hz for the default trajectories) in CAN / MOVE J mode.
 
         ``gripper``: None, one width [m] sent with the first target, or (N,) widths, one per cycle.
+        Samples are never skipped (that would double a step): a missed cycle delays the rest of the
+        motion by one period and is counted in ``result.stats.missed``.
         """
         Q, dt = _as_samples(trajectory)
         N = len(Q)
