@@ -11,7 +11,8 @@ Procedure (``train``):
 3. optional behaviour cloning (``bc_warmstart``): the PPO actor's mean is regressed onto the
    demonstration actions (MSE, the grasp steps weighted ``bc_grasp_weight``);
 4. PPO for ``steps`` environment steps, logging every episode to ``episodes.csv`` and every
-   update to ``progress.csv``;
+   update to ``progress.csv``; SIGTERM or Ctrl-C ends PPO early and the procedure goes on with
+   what was learned (the model card gives the steps actually run);
 5. export (``gpdap.policy.exported.export_policy``): policy.pt, policy.onnx, policy.json;
 6. evaluation in the env on seeds ``0..eval_episodes-1`` per level for the learned policy and the
    baselines, written to ``eval.csv`` and the model card ``README.md``.
@@ -19,6 +20,7 @@ Procedure (``train``):
 from __future__ import annotations
 
 import csv
+import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -166,7 +168,7 @@ def _wrap_normalized(env, normalize):
     return FixedNormalize(env)
 
 
-def _ppo_callback(log: EpisodeLog, total: int, progress):
+def _ppo_callback(log: EpisodeLog, total: int, progress, stop: dict):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Cb(BaseCallback):
@@ -175,6 +177,8 @@ def _ppo_callback(log: EpisodeLog, total: int, progress):
             self.ret = 0.0
 
         def _on_step(self) -> bool:
+            if stop["requested"]:
+                return False  # SIGTERM / Ctrl-C: end PPO here, then export what was learned
             self.ret += float(self.locals["rewards"][0])
             if self.locals["dones"][0]:
                 row = log.add("ppo", "learned", self.ret, self.locals["infos"][0], self.num_timesteps)
@@ -258,6 +262,7 @@ def train(cfg: TrainConfig, progress=None) -> dict:
     mean, var = X.mean(axis=0), np.maximum(X.var(axis=0), cfg.var_floor)
     normalize = _normalizer(mean, var)
     np.savez(out / "normalizer.npz", mean=mean, var=var)  # plain arrays (no pickle)
+    np.savez_compressed(out / "demos.npz", obs=X, raw=Y)  # the BC data set, reusable
     # 3. PPO model, optionally warm-started by BC
     model = PPO("MlpPolicy", _wrap_normalized(env, normalize), n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                 n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma, seed=cfg.seed, device="cpu",
@@ -267,14 +272,27 @@ def train(cfg: TrainConfig, progress=None) -> dict:
     actor = torch.nn.Sequential(model.policy.mlp_extractor.policy_net, model.policy.action_net)
     bc_loss = behaviour_clone(actor, X, Y, cfg, normalize) if cfg.bc_warmstart else None
     # 4. PPO
+    ppo_steps = 0
     if cfg.steps > 0:
-        model.learn(total_timesteps=cfg.steps, callback=_ppo_callback(log, cfg.steps, progress), reset_num_timesteps=True)
+        stop = {"requested": False}
+
+        def request_stop(signum, frame):
+            stop["requested"] = True
+
+        old = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            model.learn(total_timesteps=cfg.steps, callback=_ppo_callback(log, cfg.steps, progress, stop),
+                        reset_num_timesteps=True)
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+        ppo_steps = int(model.num_timesteps)
         if progress:
-            progress("ppo", cfg.steps, cfg.steps, None)
+            progress("ppo", ppo_steps, cfg.steps, None)
     env.close()
     # 5. export
     train_wall = time.monotonic() - t0
-    training = {"algorithm": "stable-baselines3 PPO", "steps": cfg.steps, "seed": cfg.seed,
+    training = {"algorithm": "stable-baselines3 PPO", "steps": ppo_steps, "steps_requested": cfg.steps, "seed": cfg.seed,
                 "bc_warmstart": cfg.bc_warmstart, "demo_episodes": cfg.demo_episodes, "demo_steps": int(len(X)),
                 "bc_loss": bc_loss, "env": env.config.to_dict(), "wall_time_s": round(train_wall, 1),
                 "config": {k: v for k, v in asdict(cfg).items() if k != "command"}, "command": cfg.command}
@@ -285,7 +303,7 @@ def train(cfg: TrainConfig, progress=None) -> dict:
         pols = {"learned": load_policy(out)} | {n: make_policy(n) for n in cfg.eval_baselines}
         rows = evaluate(pols, cfg, log, progress)
     wall = time.monotonic() - t0
-    summary = {"out": str(out), "wall_time_s": round(wall, 1), "train_wall_time_s": round(train_wall, 1),
+    summary = {"out": str(out), "wall_time_s": round(wall, 1), "ppo_steps": ppo_steps, "train_wall_time_s": round(train_wall, 1),
                "demo_steps": int(len(X)), "bc_loss": bc_loss, "eval_rows": rows, "paths": {k: str(v) for k, v in paths.items()}}
     write_model_card(out, cfg, summary, log)
     return summary
@@ -304,7 +322,7 @@ def write_model_card(out: Path, cfg: TrainConfig, summary: dict, log: EpisodeLog
 Trained by `gpdap train` (gpdap.policy.train) in the MuJoCo mock (sim_mock.env).
 
 - command: `{cfg.command or '(called from Python)'}`
-- seed: {cfg.seed}; PPO steps: {cfg.steps}; behaviour-cloning warm start from `nbv`: {cfg.bc_warmstart}
+- seed: {cfg.seed}; PPO steps: {summary['ppo_steps']} (requested {cfg.steps}); behaviour-cloning warm start from `nbv`: {cfg.bc_warmstart}
   ({len(demo)} demonstration episodes, {summary['demo_steps']} steps, final BC loss {summary['bc_loss']})
 - grasp block: {cfg.grasp_block}; placement: {cfg.placement}; detector: antipodal, {cfg.detector_seeds} seeds
 - wall time: {summary['train_wall_time_s']} s training + export, {summary['wall_time_s']} s with the evaluation
