@@ -60,7 +60,8 @@ MAX_CATCH_UP = 0.1  # [s] a real-time mock further behind than this skips ahead 
 class MockFaults:
     """Fault knobs. ``arm_status`` / ``err_code`` replace the reported values when not None;
     ``refuse_enable`` is a motor 1..6 that never enables; ``latency`` delays feedback [s];
-    ``leader_mode`` makes the arm behave like a teach-input arm (status frames only, no joints)."""
+    ``leader_mode`` makes it behave like a leader (teach-input) arm being moved by hand: it sends
+    joint COMMANDS (0x151, 0x155-0x157, 0x159) and no feedback."""
 
     drop_fraction: float = 0.0
     latency: float = 0.0
@@ -328,11 +329,11 @@ class MockPiper:
         ph = self.physics
         q, qd = ph.qpos(), ph.qvel()
         reached = int(np.max(np.abs(q - self._target)) > np.deg2rad(0.5))
-        status = pp.ArmStatus(6 if self.faults.leader_mode else self.ctrl_mode, self.arm_status(), self.move_mode, 0,
-                              reached, 0, self.err_code())
-        out = [pp.encode_status(status)]
         if self.faults.leader_mode:
-            return out
+            return [pp.encode_mode(), *pp.encode_joint_command(q),
+                    pp.encode_gripper_command(ph.gripper_width(), 1.0)]
+        status = pp.ArmStatus(self.ctrl_mode, self.arm_status(), self.move_mode, 0, reached, 0, self.err_code())
+        out = [pp.encode_status(status)]
         T = forward_kinematics(q, "flange")
         R = T[:3, :3]
         pose = (*T[:3, 3], np.arctan2(R[2, 1], R[2, 2]), np.arcsin(np.clip(-R[2, 0], -1, 1)), np.arctan2(R[1, 0], R[0, 0]))

@@ -56,7 +56,9 @@ def check_link(interface: str, channel: str) -> Check:
                      "plug in the USB-CAN adapter, or pass --channel with one of the interfaces present")
     if not info.up:
         return Check("CAN interface", "fail", f"{channel} is down", info.bring_up_hint())
-    detail = f"{channel} up, {info.bitrate or 'no'} bit/s, {info.state or 'no controller state'}"
+    others = [n for n in can_interfaces() if n != channel]
+    detail = (f"{channel} up, {info.bitrate or 'no'} bit/s, {info.state or 'no controller state'}"
+              + (f" (also present: {', '.join(others)})" if others else ""))
     if info.bitrate is not None and info.bitrate != 1_000_000:
         return Check("CAN interface", "fail", detail, info.bring_up_hint())
     if info.state in ("BUS-OFF", "ERROR-PASSIVE"):

@@ -220,9 +220,12 @@ class PiperArm:
             raise DriverTimeoutError(f"no CAN frames on {self.channel} within {self.connect_timeout:g} s: is the arm powered "
                                      f"and its CAN cable on this adapter? (a wrong bitrate looks the same)")
         ids = ", ".join(f"0x{i:03X}" for i in sorted(self._cache.counts)[:8])
+        commands = set(self._cache.counts) & set(pp.ID_JOINT_CTRL)
+        who = ("another node is sending joint COMMANDS (0x155-0x157): a leader / teach-input arm (0x470 0xFA) or a "
+               "second controller" if commands else "the arm is probably set up as a leader / teach-input arm (0x470 0xFA) "
+               "or its feedback IDs are offset")
         raise DriverInitError(f"{n} CAN frames on {self.channel} (IDs {ids}) but no joint feedback (0x2A5-0x2A7) within "
-                              f"{self.connect_timeout:g} s: the arm is probably set up as a leader / teach-input arm "
-                              f"(0x470 0xFA); set it to follower (0xFC) and power-cycle it")
+                              f"{self.connect_timeout:g} s: {who}; set the arm to follower (0x470 0xFC) and power-cycle it")
 
     # --- receive side --------------------------------------------------------------------------------
     def _on_frame(self, m: can.Message) -> None:
