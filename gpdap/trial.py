@@ -166,28 +166,45 @@ def cloud_from_frame(frame, max_range: float) -> np.ndarray:
     return pts[(pts[:, 2] > 0) & (pts[:, 2] < max_range)]
 
 
-def choose_grasp(fused, roi, q, collision, n: int, pregrasp: float):
-    """The best fused grasps inside the ROI, in score order; the first whose pre-grasp and grasp poses
-    IK reaches collision-free. Returns (T_grasp, T_pre, q_pre, width, score) or None."""
+TILTS = np.deg2rad([0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0])  # [rad] about the grasp's closing axis
+
+
+def _about_closing(R: np.ndarray, a: float) -> np.ndarray:
+    """R turned by ``a`` about its own closing axis (column y): the fingers keep their contact faces."""
+    c, s = np.cos(a), np.sin(a)
+    return R @ np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def choose_grasp(fused, roi, q, collision, n: int, pregrasp: float, restarts: int = 2, grasp_collision=None):
+    """The best fused grasps inside the ROI, in score order, and for each the variants a parallel gripper
+    executes the same way: turned 180 deg about the approach, and tilted about the closing axis (the
+    fingers still close on the same two faces; needed at the edge of the reach, where the detected
+    approach may be out of reach). The first whose pre-grasp and grasp poses IK reaches, collision-free
+    (table, layout obstacles), with the approach pointing down at least a little, wins.
+    Returns (T_grasp, T_pre, q_pre, width, score) or None."""
     from gpdap.perception.grasps import grasp_to_tcp_pose
 
-    if roi is None or len(fused) == 0:
+    if roi is None or fused is None or len(fused) == 0:
         return None
     inside = np.flatnonzero(roi.contains(fused.translations))
     order = inside[np.argsort(-fused.scores[inside], kind="stable")][:n]
     for i in order:
-        R, t, d = fused.rotations[i], fused.translations[i], float(fused.depths[i])
-        for flip in (False, True):  # a parallel gripper is symmetric about its approach axis
-            Ri = R @ np.diag([1.0, -1.0, -1.0]) if flip else R
-            T_g = grasp_to_tcp_pose(Ri, t, d)
-            T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
-            r_pre = solve_ik(T_pre, q, restarts=2)
-            if not r_pre.success or (collision is not None and collision.check(r_pre.q).colliding):
-                continue
-            r_g = solve_ik(T_g, r_pre.q, restarts=0)
-            if not r_g.success or (collision is not None and collision.check(r_g.q, float(fused.widths[i])).colliding):
-                continue
-            return T_g, T_pre, r_pre.q, float(fused.widths[i]), float(fused.scores[i])
+        R, t, d, w = fused.rotations[i], fused.translations[i], float(fused.depths[i]), float(fused.widths[i])
+        for tilt in TILTS:
+            for flip in (False, True):  # a parallel gripper is symmetric about its approach axis
+                Ri = _about_closing(R @ np.diag([1.0, -1.0, -1.0]) if flip else R, tilt)
+                if Ri[2, 0] > -0.2:  # approach (column x) must point down: fingers never sweep the table
+                    continue
+                T_g = grasp_to_tcp_pose(Ri, t, d)
+                T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
+                r_pre = solve_ik(T_pre, q, restarts=restarts)
+                if not r_pre.success or (collision is not None and collision.check(r_pre.q).colliding):
+                    continue
+                r_g = solve_ik(T_g, r_pre.q, restarts=0)
+                gc = grasp_collision if grasp_collision is not None else collision
+                if not r_g.success or (gc is not None and gc.check(r_g.q, w).colliding):
+                    continue
+                return T_g, T_pre, r_pre.q, w, float(fused.scores[i])
     return None
 
 
@@ -276,7 +293,8 @@ class _Runner:
         q0 = np.asarray(arm.state.q, float)
         self._q_cmd = None
         info = SceneInfo(spec=spec, level=self.cfg.level, seed=self.cfg.seed, roi=None,
-                         obstacles=tuple(self.backend.scene.get("obstacles", ())), collision=self.arm.safety.collision,
+                         obstacles=tuple(self.backend.scene.get("obstacles", ())), collision=self.backend.planner_collision,
+                         grasp_collision=self.arm.safety.collision,
                          initial_q=q0, T_flange_cam=self.backend.T_flange_cam, intrinsics=self.backend.camera.intrinsics)
         if self.cfg.target_from == "layout":
             info = SceneInfo(**{**info.__dict__, "roi": self.perception.locator.roi})
@@ -312,7 +330,8 @@ class _Runner:
                 result.steps = step + 1
                 raise
             forced = step == T - 1 and not action.grasp
-            adict = {**action.to_dict(), "clipped": clipped, "forced_grasp": forced}
+            adict = {**action.to_dict(), "clipped": clipped, "forced_grasp": forced,
+                     "why": getattr(self.policy, "why", None)}
             self.log.step(t_step, step, observation=_obs_log(obs), action=adict, metrics=metrics)
             result.steps = step + 1
             if action.grasp or forced:
@@ -339,10 +358,12 @@ class _Runner:
         cfg = self.cfg
         result.grasp_attempted = True
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
-        choice = choose_grasp(pinfo["fused"], pinfo["roi"], q, self.arm.safety.collision, cfg.grasp_candidates,
-                              cfg.pregrasp)
+        choice = choose_grasp(pinfo["fused"], pinfo["roi"], q, self.backend.planner_collision, cfg.grasp_candidates,
+                              cfg.pregrasp, grasp_collision=self.arm.safety.collision)
         if choice is None:
-            raise _TrialEnd("no_target_grasp", "no reachable, collision-free fused grasp inside the target ROI")
+            approached = pinfo["roi"] is not None and self._approach_only(pinfo["roi"])
+            raise _TrialEnd("no_target_grasp", "no reachable, collision-free fused grasp inside the target ROI"
+                            + ("; approached the ROI instead" if approached else ""))
         T_g, T_pre, q_pre, width, score = choice
         t = self.arm.clock.now()
         self.log.event(t, "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
@@ -364,6 +385,30 @@ class _Runner:
         self._check_collision("lift")
         result.lifted = bool(self.backend.lifted(0.6 * cfg.lift))
         raise _TrialEnd("grasped", "lifted the target" if result.lifted else "grasp executed, target not held")
+
+    def _approach_only(self, roi, stop: float = 0.07) -> bool:
+        """No grasp to execute: move the TCP straight towards the ROI centre (orientation kept) as far as IK and
+        the planning collision check allow, stopping ``stop`` [m] short. Returns whether it moved."""
+        q = self._last_cmd(np.asarray(self.arm.state.q, float))
+        T0 = forward_kinematics(q)
+        d = np.asarray(roi.center, float) - T0[:3, 3]
+        L = float(np.linalg.norm(d))
+        if L <= stop:
+            return False
+        best = None
+        for s in np.arange(0.02, L - stop + 1e-9, 0.02):
+            T = T0.copy()
+            T[:3, 3] += d / L * s
+            r = solve_ik(T, q, restarts=0)
+            if not r.success or self.backend.planner_collision.check(r.q).colliding:
+                break
+            q, best = r.q, T
+        if best is None:
+            return False
+        self._move_line(best, "approach", self.cfg.approach_speed)
+        self._metrics()
+        self._check_collision("approach")
+        return True
 
     def _check_collision(self, phase: str) -> None:
         if self.backend.collided():
@@ -393,7 +438,7 @@ def trial_log_path(config: TrialConfig, policy_name: str) -> Path:
 
 
 def run_trial(config: TrialConfig, *, policy=None, progress=None, scene: dict | None = None,
-              backend=None) -> TrialResult:
+              backend=None, confirm=None) -> TrialResult:
     """Run one trial; always leaves the arm stopped and the log closed. Ctrl-C re-raises after that."""
     from gpdap.policy.baselines import make_policy
     from gpdap.trial_backends import open_backend
@@ -402,6 +447,11 @@ def run_trial(config: TrialConfig, *, policy=None, progress=None, scene: dict | 
     policy = policy if policy is not None else make_policy(config.policy)
     pname = getattr(policy, "name", config.policy)
     backend = backend or open_backend(config, scene)
+    try:
+        backend.start(confirm)
+    except BaseException:
+        backend.close()
+        raise
     result = TrialResult(policy=pname, level=config.level, seed=config.seed)
     t0 = backend.clock.now()
     path = trial_log_path(config, pname)

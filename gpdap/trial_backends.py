@@ -32,6 +32,16 @@ def layout_obstacles(scene: dict):
             for i, o in enumerate(scene.get("obstacles", ()))]
 
 
+def planning_checker(scene: dict, inflate: float = 0.015):
+    """A collision checker for planning: the layout's obstacles grown by ``inflate`` [m] on every side,
+    so paths chosen with it keep clear of what the safety gate (exact boxes) would refuse."""
+    from gpdap.kinematics.collision import CollisionChecker, Obstacle
+
+    obs = [Obstacle.from_box(o["center"], [v + 2 * inflate for v in o["size"]], float(o.get("yaw", 0.0)),
+                             name=o.get("name", f"obstacle_{i}")) for i, o in enumerate(scene.get("obstacles", ()))]
+    return CollisionChecker(obstacles=tuple(obs))
+
+
 def make_gate(scene: dict):
     from gpdap.kinematics.safety import SafetyGate
 
@@ -67,6 +77,7 @@ class MockBackend:
         channel = f"gpdap-trial-{os.getpid()}-{next(_channels)}"
         self.mock = MockPiper(channel, "virtual", realtime=False, world=self.world, seed=config.seed).start()
         self.gate = make_gate(self.scene)
+        self.planner_collision = planning_checker(self.scene)
         self.arm = PiperArm(channel, "virtual", clock=self.mock.clock, safety=self.gate)
         try:
             self.arm.connect()
@@ -83,6 +94,9 @@ class MockBackend:
     @property
     def clock(self):
         return self.arm.clock
+
+    def start(self, confirm) -> None:
+        """The mock's world already holds the scene with the arm at its start pose."""
 
     def metrics(self) -> dict:
         from sim_mock import metrics as M
@@ -139,6 +153,7 @@ class RealBackend:
             scene = generate_scene(config.level, config.seed, config.placement).to_dict()
         self.scene = scene
         self.gate = make_gate(scene)
+        self.planner_collision = planning_checker(scene)
         self.arm = PiperArm(config.can_channel, "socketcan", safety=self.gate)
         self.arm.connect()  # DriverInitError: interface missing / down / no feedback, with the likely cause
         try:
@@ -146,12 +161,23 @@ class RealBackend:
 
             self.camera = D405Camera(width=config.spec.camera_width, height=config.spec.camera_height)
             self.camera.connect()
-            if enable:
-                self.arm.enable()
         except BaseException:
             self.close()
             raise
+        self._enable = enable
         self._target_c = np.asarray(scene["target"]["center"], float)
+
+    def start(self, confirm) -> None:
+        """Show the layout and the first planned motion (to the scene's start pose), ask, then enable and move."""
+        from gpdap.kinematics.trajectory import plan_joint_trajectory
+
+        q_start = np.asarray(self.scene["initial_q"], float)
+        plan = plan_joint_trajectory(self.arm.state.q, q_start, gate=self.gate)
+        if confirm is not None and not confirm(self.scene, plan):
+            raise ConfigError("the operator did not confirm the layout and the first motion; nothing was moved")
+        if self._enable:
+            self.arm.enable()
+            self.arm.stream(plan)
 
     @property
     def clock(self):

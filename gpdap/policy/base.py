@@ -81,7 +81,8 @@ class SceneInfo:
     seed: int
     roi: Any  # gpdap.perception.target.TargetROI | None: the locator's estimate (None = not seen yet)
     obstacles: tuple = ()  # the layout's obstacle boxes as scene-spec dicts {center, size, yaw} [m, rad]
-    collision: Any = None  # a checker with .check(q) -> result.colliding (table + layout obstacles), or None
+    collision: Any = None  # planning checker: .check(q) -> .colliding (table + layout obstacles grown a margin)
+    grasp_collision: Any = None  # the exact checker the safety gate uses (for the grasp pose itself)
     initial_q: np.ndarray = field(default_factory=lambda: np.zeros(6))  # (6,) [rad]
     T_flange_cam: np.ndarray = field(default_factory=lambda: np.eye(4))  # the calibrated camera mount
     intrinsics: Any = None  # gpdap.drivers.camera.Intrinsics

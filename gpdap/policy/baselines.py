@@ -70,11 +70,11 @@ class StaticPolicy:
 
 @dataclass(frozen=True, kw_only=True)
 class ScanConfig:
-    center: tuple[float, float, float] = (0.38, 0.0, 0.02)  # [m] workspace point the sweep looks at
-    radius: float = 0.32  # [m] camera distance from it
+    center: tuple[float, float, float] = (0.50, 0.0, 0.03)  # [m] the target region the sweep looks at
+    radius: float = 0.30  # [m] camera distance from it (the D405 sees to 0.5 m)
     elevation: float = np.deg2rad(55.0)
-    azimuths: tuple[float, ...] = tuple(np.deg2rad([0.0, 35.0, -35.0, 0.0]))  # about the base->center line
-    radii_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.8)
+    azimuths: tuple[float, ...] = tuple(np.deg2rad([0.0, 40.0, -40.0, 0.0]))  # about the base->center line
+    radii_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.75)
     tolerance: float = 0.01  # [m] a view is reached when the TCP is this close
 
 
@@ -131,13 +131,16 @@ def scene_info_collision_free(scene_info: SceneInfo, q) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class NBVConfig:
-    radii: tuple[float, ...] = (0.22, 0.30)  # [m] camera distance from the ROI centre
-    elevations: tuple[float, ...] = tuple(np.deg2rad([40.0, 60.0, 80.0]))
-    n_azimuth: int = 12
+    radii: tuple[float, ...] = (0.18, 0.26, 0.34, 0.42)  # [m] camera distance from the ROI centre
+    elevations: tuple[float, ...] = tuple(np.deg2rad([35.0, 50.0, 65.0, 80.0]))
+    azimuth_span: float = np.deg2rad(90.0)  # views within +-span of the robot's side of the ROI
+    n_azimuth: int = 13
+    rolls: tuple[float, ...] = (0.0, np.pi)  # camera turns about its axis tried for IK
     travel_weight: float = 0.4  # utility lost per metre of TCP travel
     roi_score_done: float = 0.35  # grasp when the fused ROI score reaches this ...
     min_target_grasps: int = 3  # ... with at least this many fused grasps in the ROI
-    visibility_done: float = 0.9  # ... or when the predicted visibility at the reached view is this high
+    visibility_done: float = 0.8  # ... or when the predicted ROI visibility from here is this high
+    path_step: float = 0.03  # [m] the straight TCP path to a view is checked (IK + collision) this often
     tolerance: float = 0.012  # [m]
 
 
@@ -166,16 +169,32 @@ class NBVPolicy:
         self.candidates = []
         for r in c.radii:
             for el in c.elevations:
-                for i in range(c.n_azimuth):
-                    a = base_az + np.pi + 2 * np.pi * i / c.n_azimuth
+                for da in np.linspace(-c.azimuth_span, c.azimuth_span, c.n_azimuth):
+                    a = base_az + np.pi + da
                     cam = ctr + r * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
-                    if cam[2] < 0.05:
+                    if cam[2] < 0.05 or np.linalg.norm(cam - [0, 0, 0.123]) > 0.85:
                         continue
-                    T_goal = look_at(cam, ctr) @ np.linalg.inv(self.T_tc)
-                    res = solve_ik(T_goal, q_seed, restarts=0, max_iters=30)
-                    if res.success and scene_info_collision_free(self.info, res.q):
-                        self.candidates.append((T_goal, cam, res.q))
+                    for roll in c.rolls:
+                        T_goal = look_at(cam, ctr, roll) @ np.linalg.inv(self.T_tc)
+                        res = solve_ik(T_goal, q_seed, restarts=0, max_iters=15)
+                        if res.success and scene_info_collision_free(self.info, res.q):
+                            self.candidates.append((T_goal, cam, res.q))
+                            break
         self.roi_key = tuple(np.round(ctr, 2))
+
+    def _path_clear(self, q, T_from, T_to) -> bool:
+        """The straight TCP path (position and rotation interpolated) is reachable step by step and collision-free."""
+        n = max(1, int(np.ceil(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]) / self.config.path_step)))
+        R0, dR = T_from[:3, :3], Rotation.from_matrix(T_to[:3, :3] @ T_from[:3, :3].T).as_rotvec()
+        for s in np.arange(1, n + 1) / n:
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_rotvec(s * dR).as_matrix() @ R0
+            T[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
+            r = solve_ik(T, q, restarts=0, max_iters=15)
+            if not r.success or np.abs(r.q - q).max() > 1.0 or not scene_info_collision_free(self.info, r.q):
+                return False
+            q = r.q
+        return True
 
     def predicted_visibility(self, T_base_cam: np.ndarray, roi, occupancy=None) -> float:
         """Fraction of the ROI's surface points seen from a camera pose (frustum, range, facing, rays free)."""
@@ -190,20 +209,43 @@ class NBVPolicy:
             v = K.fy * pc[:, 1] / np.maximum(z, 1e-6) + K.cy
             ok &= (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
         cam = T_base_cam[:3, 3]
-        ok &= np.einsum("ij,ij->i", normals, cam - pts) > 0
+        facing = np.einsum("ij,ij->i", normals, cam - pts) > 0
+        ok &= facing
         if ok.any():
             ok[ok] &= ~rays_blocked(cam, pts[ok], self.info.obstacles, occupancy, roi)
-        return float(ok.mean())
+        # like the visibility metric: seen / what the camera would see of it with nothing in the way
+        return float(ok.sum() / max(1, facing.sum()))
+
+    def _feasible(self, info, q) -> bool:
+        """Whether the trial's grasp executor would find a reachable target grasp now (cached per fusion state)."""
+        from gpdap.trial import choose_grasp
+
+        fused = info.get("fused")
+        key = (len(fused) if fused is not None else 0, round(float(info.get("roi_score", 0.0)), 4))
+        if key != getattr(self, "_feas_key", None):
+            self._feas_key = key
+            self._feas = choose_grasp(fused, info.get("roi"), q, self.info.collision, 4, 0.08, restarts=0,
+                                      grasp_collision=self.info.grasp_collision) is not None
+        return self._feas
 
     def act(self, observation: Observation) -> Action:
         c, spec = self.config, self.info.spec.action
         info = observation.info
         roi = info.get("roi")
         steps_left = self.info.spec.max_steps - observation.step
-        if roi is None:  # target not located yet: fall back to a look around from a higher pose
-            return Action(np.array([0.0, 0.0, 0.01]), np.array([0.0, 0.0, 0.0]), steps_left <= 1)
+        self.why = ""
+        if steps_left <= 1:
+            return Action.grasp_now()
+        if roi is None:  # target not located yet: rise a little to widen the view
+            return Action(np.array([-0.01, 0.0, 0.02]), np.zeros(3), False)
         n_target = int(info.get("roi_grasps", 0))
-        if steps_left <= 1 or (info.get("roi_score", 0.0) >= c.roi_score_done and n_target >= c.min_target_grasps):
+        T_cam = info.get("T_base_cam")
+        vis_now = self.predicted_visibility(T_cam, roi, info.get("occupancy")) if T_cam is not None else 0.0
+        good = info.get("roi_score", 0.0) >= c.roi_score_done and n_target >= c.min_target_grasps
+        self.why = f"vis_pred {vis_now:.2f} roi {info.get('roi_score', 0.0):.2f} n {n_target}"
+        if (good or vis_now >= c.visibility_done) and n_target >= 1 and info.get("detected") \
+                and self._feasible(info, observation.q):
+            self.why += " -> grasp"
             return Action.grasp_now()
         key = tuple(np.round(np.asarray(roi.center, float), 2))
         if key != self.roi_key:
@@ -216,20 +258,24 @@ class NBVPolicy:
             if not info.get("detected"):
                 return Action()  # wait for the detection at this view
             self.visited.append(self.goal[:3, 3].copy())
-            if self.goal_vis >= c.visibility_done and n_target >= 1:
-                return Action.grasp_now()
             self.goal = None
-        best, best_u = None, -np.inf
         p_tcp = observation.T_base_tcp[:3, 3]
-        for T_goal, cam, _ in self.candidates:
+        scored = []
+        for i, (T_goal, cam, _) in enumerate(self.candidates):
             if any(np.linalg.norm(T_goal[:3, 3] - v) < 0.03 for v in self.visited):
                 continue
             vis = self.predicted_visibility(T_goal @ self.T_tc, roi, info.get("occupancy"))
-            u = vis - c.travel_weight * float(np.linalg.norm(T_goal[:3, 3] - p_tcp))
-            if u > best_u:
-                best, best_u, best_vis = T_goal, u, vis
+            scored.append((vis - c.travel_weight * float(np.linalg.norm(T_goal[:3, 3] - p_tcp)), vis, i))
+        best, best_vis = None, 0.0
+        for u, vis, i in sorted(scored, reverse=True)[:8]:
+            if self._path_clear(observation.q, observation.T_base_tcp, self.candidates[i][0]):
+                best, best_vis = self.candidates[i][0], vis
+                break
+            self.visited.append(self.candidates[i][0][:3, 3].copy())  # blocked: do not try it again
         if best is None:
+            self.why += " -> no view left, grasp"
             return Action.grasp_now()
+        self.why += f" -> new view (pred vis {best_vis:.2f}, {len(self.candidates)} candidates)"
         self.goal, self.goal_vis = best, best_vis
         return delta_towards(observation.T_base_tcp, best, spec.max_translation, spec.max_rotation)[0]
 
