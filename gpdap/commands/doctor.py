@@ -214,7 +214,7 @@ def _print_table(rows: list[Check]) -> None:
               help="mock: check an in-process mock arm; real: the arm on --interface/--channel.")
 @click.option("--interface", type=click.Choice(INTERFACES), default="socketcan", show_default=True,
               help="python-can interface of the real arm.")
-@click.option("--channel", default="can0", show_default=True, help="CAN channel (can0, vcan0, /dev/ttyACM0@1000000 for slcan).")
+@click.option("--channel", default="can0", show_default=True, help="CAN channel: can0, vcan0, or the serial port of an slcan adapter (/dev/ttyACM0).")
 @click.option("--calib", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help=f"calibration file to validate [default: {DEFAULT_CALIB}]")
 @click.option("--window", type=click.FloatRange(0.1, 10.0), default=1.0, show_default=True,
