@@ -165,11 +165,11 @@ class RealRig:
         return self
 
     def __exit__(self, *exc) -> None:
+        # No stop here: PiperArm stops the arm itself when a stream fails or is interrupted, and
+        # between moves the arm holds its pose (the damped stop would lower it onto the table).
         try:
-            if exc and exc[0] is not None and self._enable:
-                self.arm.stop()
-        finally:
             self.arm.disconnect()
+        finally:
             if self.camera is not None:
                 self.camera.disconnect()
 

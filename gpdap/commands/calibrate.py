@@ -28,9 +28,19 @@ Print the board first: gpdap calibrate --print-board board.pdf (or .png, true sc
 """
 
 
-def _progress_printer(console, quiet: bool):
-    """A progress display for the moves (rich), or nothing with --json on a pipe."""
+def _progress_printer(console, quiet: bool, plain: bool = False):
+    """A progress display for the moves (rich), or nothing with --json on a pipe; ``plain`` prints
+    one line per event instead (the real backend, whose prompts would tear a live bar)."""
+    import contextlib
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    if plain:
+        def say_line(phase, done, total, message):
+            if not quiet:
+                console.print(f"[{done}/{total}] {message}", markup=False)
+
+        return contextlib.nullcontext(), say_line
 
     prog = Progress(TextColumn("[bold]{task.fields[phase]:8}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), TextColumn("{task.description}"), console=console, transient=False,
@@ -181,7 +191,7 @@ def command(backend, n_poses, board_path, out, force, manual, mock_mount, seed, 
         rig = RealRig(channel, enable=not manual)
         confirm = None if manual else _confirm_real(err, yes)
         ask = _manual_prompt(err) if manual else None
-    prog, say = _progress_printer(err, quiet=as_json and not sys.stderr.isatty())
+    prog, say = _progress_printer(err, quiet=as_json and not sys.stderr.isatty(), plain=backend == "real")
     with rig, prog:
         result = run_calibration(rig, board, cfg, prior=prior, collision=CollisionChecker(), progress=say,
                                  manual=ask, confirm=confirm)
