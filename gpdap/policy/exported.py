@@ -169,7 +169,7 @@ class ExportedPolicy:
         self.spec = PolicySpec.from_dict(sidecar["spec"])
         self.mapping = sidecar["action_mapping"]
         self.format = "onnx" if self.path.suffix == ".onnx" else "torchscript"
-        self.name = f"learned:{self.path.parent.name}"
+        self.name = self.path.parent.name  # the policy directory, e.g. gpdap-default
         self._run = runner
         self.dim = self.spec.observation.dim
         out = self.raw(np.zeros(self.dim, np.float32))  # checks the output shape once
