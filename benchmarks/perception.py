@@ -141,13 +141,16 @@ class MockPipeline:
         self.detector = AntipodalDetector()
         self.times = {"cloud": [], "detect": [], "fusion": []}
 
-    def run(self, frame, T_base_cam):
+    def run(self, frame, T_base_cam, focus=None, focus_radius=0.2):
         from gpdap.perception.pointcloud import depth_to_points
 
         t0 = time.perf_counter()
         pts = depth_to_points(frame.depth, frame.intrinsics, self.stride).astype(np.float64)
         pts = pts[pts[:, 2] < self.max_range]
         pts = pts[~gripper_mask(pts, self.T_flange_cam)]
+        if focus is not None:  # target-driven: keep what a gripper at the target could touch
+            f_cam = np.linalg.inv(T_base_cam)[:3] @ np.append(focus, 1.0)
+            pts = pts[np.sum((pts - f_cam) ** 2, axis=1) <= focus_radius ** 2]
         t1 = time.perf_counter()
         g = self.detector.detect(pts)
         t2 = time.perf_counter()
@@ -202,7 +205,7 @@ def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
     return None
 
 
-def _trial(world, q, pipe, target, seed, roi=None):
+def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     from gpdap.kinematics import forward_kinematics
     from sim_mock.camera import MockD405
 
@@ -212,10 +215,14 @@ def _trial(world, q, pipe, target, seed, roi=None):
     cam.connect()
     frame = cam.read()
     T_base_cam = forward_kinematics(q, "flange") @ world.T_flange_cam
-    _, g = pipe.run(frame, T_base_cam)
+    _, g = pipe.run(frame, T_base_cam, focus)
+    n_all = len(g)
     if roi is not None:
         g = g[roi(g.translations)]
-    return execute_best(world, g, target, q)
+    out = execute_best(world, g, target, q)
+    if os.environ.get("PERCEPTION_VERBOSE"):
+        print(f"    {n_all} grasps, {len(g)} on the target: {out}")
+    return out
 
 
 def bench_isolated(n, seed=0):
@@ -247,8 +254,9 @@ def bench_isolated(n, seed=0):
 
 
 def bench_scenes(n, level="medium", seed=0):
-    """``level`` scenes from the reset module; a view with the target >= 80 % visible; grasps whose
-    centre is inside the target box (+1 cm)."""
+    """``level`` scenes from the reset module; a view with the target >= 80 % visible; the cloud
+    within 20 cm of the target's centre (the ROI a target-driven system looks at, with room for the
+    gripper's collision check); grasps whose centre is inside the target box (+1 cm)."""
     from sim_mock.reset import generate_scene
     from sim_mock.world import World
 
@@ -267,7 +275,8 @@ def bench_scenes(n, level="medium", seed=0):
             local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
             return np.all(np.abs(local) <= np.asarray(tb.size) / 2 + 0.01, axis=1)
 
-        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, world.target, i, roi=inside)
+        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, world.target, i, roi=inside,
+                                                                 focus=np.asarray(tb.center))
         outcomes.append(reason)
         ranks.append(rank)
         world.close()

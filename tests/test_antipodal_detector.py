@@ -99,7 +99,7 @@ def test_single_view_box_gives_a_top_down_grasp_across_the_narrow_side():
     g = AntipodalDetector().detect(pts).transform(T)
     assert len(g) >= 1
     R, t = g.rotations[0], g.translations[0]
-    assert R[2, 0] < -0.9  # approach points down
+    assert R[2, 0] < -0.6  # approach points down (tilted towards the camera at most 50 deg)
     assert abs((_rot_z(yaw).T @ R[:, 1])[0]) > np.cos(np.deg2rad(12))
     assert t[2] > size[2] - 0.01  # fingertips end above the table: depth < box height
     assert t[2] - g.depths[0] > 0.0

@@ -40,7 +40,7 @@ class AntipodalConfig:
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing-axis turns over 180 deg
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
-    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -25.0, 25.0, -50.0, 50.0]))  # [rad] approach turned about closing
+    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -20.0, 20.0, -35.0, 35.0, -50.0, 50.0, -65.0, 65.0]))  # [rad] approach turned about closing
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
@@ -58,7 +58,9 @@ class AntipodalConfig:
     nms_translation: float = 0.02  # [m]
     nms_rotation: float = np.deg2rad(20.0)  # [rad] (below the tilt step, so tilted variants survive)
     max_grasps: int = 100
-    max_collision_checks: int = 120  # best candidates that reach the collision filter
+    max_collision_checks: int = 480  # at most this many candidates reach the collision filter,
+    collision_batch: int = 96  # best first, in batches of this size,
+    min_free: int = 48  # until this many are collision-free
     seed: int = 0
 
     def __post_init__(self):
@@ -231,9 +233,15 @@ class AntipodalDetector:
                                                    heights=cfg.finger_height, depths=d).array)
         if not found:
             return GraspGroup()
+        # the collision filter, best candidates first, in batches until enough are free
         g = GraspGroup(np.concatenate(found)).sort()[: cfg.max_collision_checks]
-        g = g[self._collision_free(Pc, tree_c, g.rotations, g.translations, g.widths, g.depths)]
-        return g.nms(cfg.nms_translation, cfg.nms_rotation)[: cfg.max_grasps]
+        free = np.zeros(len(g), dtype=bool)
+        for lo_i in range(0, len(g), cfg.collision_batch):
+            b = g[lo_i:lo_i + cfg.collision_batch]
+            free[lo_i:lo_i + len(b)] = self._collision_free(Pc, tree_c, b.rotations, b.translations, b.widths, b.depths)
+            if free.sum() >= cfg.min_free:
+                break
+        return g[free].nms(cfg.nms_translation, cfg.nms_rotation)[: cfg.max_grasps]
 
     def _contacts(self, cd, yd, zd, ad, d):
         """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted)."""
