@@ -9,7 +9,8 @@ real-time 200 Hz streaming over the python-can virtual bus to the mock.
    ``gpdap.drivers.piper_protocol`` and by the SDK's ``C_PiperParserV2`` (parser only, no SDK
    state updates), with the ratio and the share of the 5 ms budget.
 2. ``PiperArm.stream`` at 200 Hz for ``--seconds`` of wall time against a real-time ``MockPiper``:
-   achieved rate, period jitter p50/p99/max, missed cycles; then command-to-feedback latency:
+   achieved rate, period jitter p50/p99/max, missed cycles, watchdog trips (after a trip the arm is
+   reset, re-enabled and the stream goes on, so the figures cover the whole time); then latency:
    steps of 0.5 deg on J6 from rest, time from sending the step to the first joint feedback that
    shows the joint moving (>= 0.05 deg), and send-to-next-joint-frame during the stream.
 3. The peer on the same bus: the SDK's ``JointCtrl`` + ``MotionCtrl_2`` in its demos' loop
@@ -29,6 +30,7 @@ import logging  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
 import uuid  # noqa: E402
+import warnings  # noqa: E402
 
 import can  # noqa: E402
 import numpy as np  # noqa: E402
@@ -124,45 +126,71 @@ def _smooth_motion(q0: np.ndarray, seconds: float, dt: float = 0.005) -> np.ndar
     return q0 + np.outer((1 - np.cos(2 * np.pi * t / 4.0)) / 2, amp)
 
 
-def streaming_figures(seconds: float) -> None:
-    from gpdap.drivers.piper import PiperArm
+def _recover(arm, mock, q) -> None:
+    """After a watchdog trip: reset (the mock arm drops), put it back at ``q``, enable again."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        arm.recover()
+    mock.reset(q)
+    arm.wait(0.05)
+    arm.enable()
+    arm.wait(0.1)
+
+
+def streaming_figures(seconds: float, watchdog: float) -> None:
+    from gpdap.drivers.piper import PiperArm, PiperConfig
     from gpdap.errors import DriverError
     from gpdap.kinematics.model import READY_Q
     from sim_mock.firmware import MockPiper
 
     ch = f"bench-{uuid.uuid4().hex[:6]}"
+    print(f"\n== streaming: PiperArm.stream at 200 Hz for {seconds:.0f} s wall, real-time mock on the virtual bus "
+          f"(same process), watchdog {watchdog * 1e3:.0f} ms; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores ==")
     with MockPiper(ch, realtime=True, enabled=True) as mock:
         mock.reset(READY_Q)
-        with PiperArm(ch, "virtual") as arm:
+        with PiperArm(ch, "virtual", config=PiperConfig(watchdog=watchdog)) as arm:
             arm.enable()
             arm.wait(0.2)
-            Q = _smooth_motion(arm.state.q, seconds)
+            periods, nxt, errs, trips, sent, missed = [], [], [], [], 0, 0
             t0 = time.monotonic()
-            try:
-                res = arm.stream(Q)
-            except DriverError as e:  # a starved machine can trip the 50 ms watchdog: report, do not hide it
-                res = e.result
-                print(f"\n!! the stream stopped after {res.n_sent} cycles: {e}")
+            while (left := seconds - (time.monotonic() - t0)) > 0.5:
+                try:
+                    res = arm.stream(_smooth_motion(arm.state.q, left))
+                except DriverError as e:  # a starved machine can trip the watchdog: count it, recover, go on
+                    res = e.result
+                    trips.append(f"after {res.n_sent} cycles: {e}")
+                periods += list(np.diff(res.t))
+                nxt += [d for d in res.t_fb[1:] - res.t[:-1] if d > 0]
+                if res.n_sent > 1:
+                    errs.append(np.abs(res.q_fb[1:] - res.q_cmd[:-1]).max())
+                sent += res.n_sent
+                missed += res.stats.missed
+                if not res.completed:
+                    _recover(arm, mock, READY_Q)
             wall = time.monotonic() - t0
-            nxt = res.t_fb[1:] - res.t[:-1]
-            nxt = nxt[nxt > 0]
-            err = np.rad2deg(np.abs(res.q_fb[1:] - res.q_cmd[:-1]).max())
-            print(f"\n== streaming: PiperArm.stream at 200 Hz, {wall:.1f} s wall, real-time mock on the virtual bus ==")
-            print(f"{res.stats}")
-            print(f"commands sent {res.n_sent}; max tracking error {err:.3f} deg; send-to-next-joint-frame "
-                  f"p50 {np.percentile(nxt, 50) * 1e3:.2f} ms, p99 {np.percentile(nxt, 99) * 1e3:.2f} ms (includes the "
-                  f"0-5 ms phase between the two 200 Hz loops)")
-            lat = []
+            jit = np.abs(np.asarray(periods) - 0.005)
+            rate = len(periods) / float(np.sum(periods))  # while streaming (recoveries after trips excluded)
+            print(f"{sent} cycles in {wall:.1f} s, {rate:.1f} Hz achieved while streaming; period jitter p50 {np.percentile(jit, 50) * 1e3:.3f} ms, "
+                  f"p99 {np.percentile(jit, 99) * 1e3:.3f} ms, max {jit.max() * 1e3:.3f} ms; {missed} missed cycles; "
+                  f"{len(trips)} watchdog trips")
+            for t in trips:
+                print(f"  trip {t}")
+            print(f"max tracking error {np.rad2deg(max(errs)):.3f} deg; send-to-next-joint-frame p50 "
+                  f"{np.percentile(nxt, 50) * 1e3:.2f} ms, p99 {np.percentile(nxt, 99) * 1e3:.2f} ms (includes the 0-5 ms "
+                  f"phase between the two 200 Hz loops)")
+            lat, k = [], 0
             q = arm.state.q.copy()
-            for k in range(20):
+            while len(lat) < 20 and k < 60:
+                k += 1
                 q_step = q.copy()
-                q_step[5] += np.deg2rad(0.5) * (1 if k % 2 == 0 else -1)
+                q_step[5] += np.deg2rad(0.5) * (1 if k % 2 else -1)
                 try:
                     r = arm.stream(np.tile(q_step, (40, 1)))
-                except DriverError as e:
-                    print(f"!! step {k} stopped: {e}")
-                    arm.recover() if arm.state.arm_status == 1 else None
-                    break
+                except DriverError:
+                    _recover(arm, mock, READY_Q)
+                    q = arm.state.q.copy()
+                    continue
                 moved = np.flatnonzero(np.abs(r.q_fb[:, 5] - q[5]) >= np.deg2rad(0.05))
                 if moved.size:
                     lat.append(r.t_fb[moved[0]] - r.t[0])
@@ -172,7 +200,6 @@ def streaming_figures(seconds: float) -> None:
             print(f"command-to-feedback latency (0.5 deg step on J6, first feedback moved >= 0.05 deg, {lat.size} steps): "
                   f"p50 {np.percentile(lat, 50) * 1e3:.2f} ms, p99 {np.percentile(lat, 99) * 1e3:.2f} ms, "
                   f"max {lat.max() * 1e3:.2f} ms")
-    return ch
 
 
 def sdk_peer_figures(seconds: float = 5.0) -> None:
@@ -208,13 +235,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="wall time of the 200 Hz stream [s]")
     ap.add_argument("--sdk-seconds", type=float, default=5.0, help="wall time of the SDK peer loop [s]")
+    ap.add_argument("--watchdog", type=float, default=0.05, help="driver watchdog [s] (the default is the real setting)")
     args = ap.parse_args()
     # the mock, the driver's receive thread and its 200 Hz loop share one interpreter here: hand the
     # GIL over every 0.5 ms instead of 5 ms (a real arm is another machine; gpdap itself leaves this alone)
     sys.setswitchinterval(0.0005)
     logging.getLogger("gpdap.drivers.cycle_timer").setLevel(logging.ERROR)  # overruns are in the summary
+    logging.getLogger("sim_mock.firmware").setLevel(logging.ERROR)
     protocol_figures()
-    streaming_figures(args.seconds)
+    streaming_figures(args.seconds, args.watchdog)
     sdk_peer_figures(args.sdk_seconds)
 
 
