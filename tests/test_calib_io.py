@@ -13,9 +13,9 @@ from sim_mock.world import DEFAULT_T_FLANGE_CAM
 K = Intrinsics(fx=430.0, fy=430.0, cx=320.0, cy=240.0, width=640, height=480)
 
 
-def _cal(val=0.0004, T=DEFAULT_T_FLANGE_CAM):
+def _cal(val=0.0004, T=DEFAULT_T_FLANGE_CAM, source="real"):
     return Calibration(T_flange_cam=T, intrinsics=K, method="park", n_poses=20, timestamp="2026-12-13T12:00:00+00:00",
-                       residuals={"validation_translation_m": val, "validation_rotation_deg": 0.02})
+                       residuals={"validation_translation_m": val, "validation_rotation_deg": 0.02}, source=source)
 
 
 def test_round_trip(tmp_path):
@@ -58,6 +58,19 @@ def _rot_x(a):
     return T
 
 
+def test_mock_and_real_files_do_not_replace_each_other(tmp_path):
+    p = save_calibration(_cal(0.0004), tmp_path / "h.yaml")
+    with pytest.raises(CalibrationError, match="from the real backend and this one is from the mock"):
+        save_calibration(_cal(0.0001, source="mock"), p)  # better numbers, but from the mock
+    assert load_calibration(p).source == "real"
+    save_calibration(_cal(0.0001, source="mock"), p, force=True)
+    assert load_calibration(p).source == "mock" and "MOCK" in p.read_text().splitlines()[0]
+    d = yaml.safe_load(p.read_text())
+    del d["source"]  # files without the key are real ones
+    p.write_text(yaml.safe_dump(d))
+    assert load_calibration(p).source == "real"
+
+
 @pytest.mark.parametrize("mutate, message", [
     (lambda d: d.pop("T_flange_cam"), "missing key T_flange_cam"),
     (lambda d: [d.pop("method"), d.pop("n_poses")], "missing keys method, n_poses"),
@@ -76,6 +89,7 @@ def _rot_x(a):
     (lambda d: d.update(n_poses=-3), "n_poses"),
     (lambda d: d.update(residuals={"validation_translation_m": "big"}), "residual"),
     (lambda d: d.update(format="other/9"), "not supported"),
+    (lambda d: d.update(source="sim"), "source 'sim' is unknown; expected one of real, mock"),
 ])
 def test_invalid_files(tmp_path, mutate, message):
     p = _write(tmp_path, mutate)

@@ -28,7 +28,7 @@ def test_mock_run_recovers_the_mount(tmp_path, mount, seed):
     events = []
     with MockRig(BOARD, X, seed=seed) as rig:
         res = run_calibration(rig, BOARD, RunConfig(n_poses=N, seed=seed), collision=CollisionChecker(),
-                              progress=lambda *a: events.append(a))
+                              progress=lambda *a: events.append(a), source="mock")
         # The driver moved the arm: the firmware received a stream of joint commands, and the
         # simulated joints are where the driver's feedback says they are.
         assert len(rig.mock.received) > 100 * N
@@ -49,7 +49,7 @@ def test_mock_run_recovers_the_mount(tmp_path, mount, seed):
     assert {e[0] for e in events} == {"capture", "solve"} and events[-1][0] == "solve"
     p = save_calibration(res.calibration, tmp_path / "handeye.yaml")
     cal = load_calibration(p)
-    assert cal.n_poses == len(res.accepted) and cal.method == res.report.best
+    assert cal.n_poses == len(res.accepted) and cal.method == res.report.best and cal.source == "mock"
     assert cal.residuals["validation_translation_m"] < 2e-3
 
 
@@ -60,7 +60,7 @@ def test_cli_json_and_refuses_to_overwrite_a_better_file(tmp_path, capsys):
         from gpdap.calibration.io import Calibration
         save_calibration(Calibration(T_flange_cam=DEFAULT_T_FLANGE_CAM, intrinsics=rig.intrinsics, method="tsai",
                                      residuals={"validation_translation_m": 1e-7}, n_poses=20,
-                                     timestamp="2026-01-01T00:00:00+00:00"), out)
+                                     timestamp="2026-01-01T00:00:00+00:00", source="mock"), out)
     rc = main(["calibrate", "--poses", str(N), "--seed", "3", "--json", "--out", str(out),
                "--mock-mount", *map(str, mount)])
     cap = capsys.readouterr()
@@ -68,7 +68,7 @@ def test_cli_json_and_refuses_to_overwrite_a_better_file(tmp_path, capsys):
     err_lines = [l for l in cap.err.splitlines() if l.startswith("gpdap: error:")]
     assert len(err_lines) == 1 and "holds a better calibration" in err_lines[0] and "--force" in err_lines[0]
     doc = json.loads(cap.out.strip().splitlines()[-1])
-    assert doc["written"] is False and doc["n_poses"] == N
+    assert doc["written"] is False and doc["n_poses"] == N and doc["source"] == "mock"
     truth = np.array(doc["truth"])
     assert np.allclose(truth, mount_from_xyz_rpy(*mount))
     assert pose_error(np.array(doc["estimate"]), truth)[0] < 1e-3

@@ -13,6 +13,7 @@ File layout (YAML)::
     residuals: {validation_translation_m: ..., validation_rotation_deg: ..., ...}
     n_poses: 20
     timestamp: "2026-12-13T12:00:00+00:00"
+    source: real                                              # or mock (optional, default real)
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from gpdap.errors import CalibrationError
 FORMAT = "gpdap-handeye/1"
 DEFAULT_CALIBRATION_PATH = Path("calib/handeye.yaml")
 METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
+SOURCES = ("real", "mock")  # which backend produced the file: a mock result must never drive the real arm
 REQUIRED_KEYS = ("T_flange_cam", "intrinsics", "method", "residuals", "n_poses", "timestamp")
 MAX_MOUNT_TRANSLATION = 0.3  # [m] farther from the flange than any wrist bracket could hold a camera
 ORTHONORMAL_TOL = 1e-6  # max |R^T R - I| entry
@@ -105,6 +107,7 @@ class Calibration:
     residuals: dict = field(default_factory=dict)  # name -> float, e.g. validation_translation_m
     n_poses: int = 0
     timestamp: str = ""  # ISO 8601, UTC
+    source: str = "real"  # one of SOURCES
     path: Path | None = field(default=None, compare=False)
 
     def __post_init__(self):
@@ -123,6 +126,8 @@ class Calibration:
         object.__setattr__(self, "residuals", res)
         if isinstance(self.n_poses, bool) or not isinstance(self.n_poses, int) or self.n_poses < 0:
             raise CalibrationError(f"{where}n_poses must be a non-negative integer, got {self.n_poses!r}")
+        if self.source not in SOURCES:
+            raise CalibrationError(f"{where}source {self.source!r} is unknown; expected one of {', '.join(SOURCES)}")
         if not isinstance(self.timestamp, str):
             object.__setattr__(self, "timestamp", str(self.timestamp))
         if self.path is not None:
@@ -140,7 +145,8 @@ class Calibration:
     def to_dict(self) -> dict:
         return {"format": FORMAT, "T_flange_cam": self.T_flange_cam.tolist(),
                 "intrinsics": self.intrinsics.to_dict(), "method": self.method,
-                "residuals": dict(self.residuals), "n_poses": self.n_poses, "timestamp": self.timestamp}
+                "residuals": dict(self.residuals), "n_poses": self.n_poses, "timestamp": self.timestamp,
+                "source": self.source}
 
 
 def now_timestamp() -> str:
@@ -176,24 +182,30 @@ def load_calibration(path=DEFAULT_CALIBRATION_PATH) -> Calibration:
         raise CalibrationError(f"{path}: missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
     return Calibration(T_flange_cam=doc["T_flange_cam"], intrinsics=doc["intrinsics"], method=doc["method"],
                        residuals=doc["residuals"] or {}, n_poses=doc["n_poses"], timestamp=doc["timestamp"],
-                       path=path)
+                       source=doc.get("source", "real"), path=path)
 
 
 def save_calibration(cal: Calibration, path=DEFAULT_CALIBRATION_PATH, force: bool = False) -> Path:
     """Write ``cal`` atomically (temp file + rename). A valid existing file with a better (lower)
-    validation residual is kept unless ``force``; a corrupt or invalid one is replaced."""
+    validation residual, or from the other backend (mock vs real), is kept unless ``force``; a
+    corrupt or invalid one is replaced."""
     path = Path(path)
     if path.exists() and not force:
         try:
             old = load_calibration(path)
         except CalibrationError:
             old = None  # not a good file: replacing it is an improvement
+        if old is not None and old.source != cal.source:
+            raise CalibrationError(
+                f"{path}: holds a calibration from the {old.source} backend and this one is from the "
+                f"{cal.source}; pass --force to overwrite it or choose another --out")
         if old is not None and cal.quality > old.quality:
             raise CalibrationError(
                 f"{path}: holds a better calibration ({QUALITY_KEY} {old.quality * 1e3:.3f} mm vs "
                 f"{cal.quality * 1e3:.3f} mm now); pass --force to overwrite it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = f"# gpdap hand-eye calibration, written by `gpdap calibrate` ({cal.method}, {cal.n_poses} poses)\n"
+    header = (f"# gpdap hand-eye calibration, written by `gpdap calibrate` ({cal.method}, {cal.n_poses} poses"
+              f"{', MOCK: not for the real arm' if cal.source == 'mock' else ''})\n")
     text = header + yaml.safe_dump(cal.to_dict(), sort_keys=False, default_flow_style=None)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

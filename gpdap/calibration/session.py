@@ -151,7 +151,7 @@ def _estimate(samples: list[Sample]) -> tuple[np.ndarray, np.ndarray] | None:
 def run_calibration(rig: Rig, board: BoardConfig, cfg: RunConfig = RunConfig(), *,
                     prior: np.ndarray = NOMINAL_T_FLANGE_CAM, collision=None,
                     progress: Progress | None = None, manual: Callable[[int, int], bool] | None = None,
-                    confirm: Callable[[str, np.ndarray], None] | None = None) -> RunResult:
+                    confirm: Callable[[str, np.ndarray], None] | None = None, source: str = "real") -> RunResult:
     """Drive ``rig`` through a calibration and solve; raises CalibrationError when it cannot.
 
     Pose 1 is the survey pose, the next few are small wrist motions around it (a first estimate
@@ -159,7 +159,7 @@ def run_calibration(rig: Rig, board: BoardConfig, cfg: RunConfig = RunConfig(), 
     ``manual(i, n)``: the operator poses the arm (teach mode) and returns True to capture pose i,
     False to stop; nothing is commanded then. ``confirm(what, Q)`` is called with ("survey" |
     "explore" | "plan", (N, 6) joint targets) before those moves; it raises to cancel (the real
-    backend asks the operator)."""
+    backend asks the operator). ``source`` ("real" | "mock") is recorded in the result."""
     say = progress or (lambda *a: None)
     n = cfg.n_poses
     K = rig.intrinsics
@@ -169,7 +169,7 @@ def run_calibration(rig: Rig, board: BoardConfig, cfg: RunConfig = RunConfig(), 
     if manual is not None:
         while len(samples) < n and manual(len(samples) + 1, n):
             samples.append(_capture(rig, detector, len(samples) + 1, None, say, n))
-        return _solve(samples, centre, K, cfg, say, refined=False)
+        return _solve(samples, centre, K, cfg, say, False, source)
 
     def visit(q):
         i = len(samples) + 1
@@ -212,10 +212,10 @@ def run_calibration(rig: Rig, board: BoardConfig, cfg: RunConfig = RunConfig(), 
             confirm("plan", plan.q[:rest])
         for q in plan.q[:rest]:
             visit(q)
-    return _solve(samples, centre, K, cfg, say, refined)
+    return _solve(samples, centre, K, cfg, say, refined, source)
 
 
-def _solve(samples, centre, K, cfg: RunConfig, say: Progress, refined: bool) -> RunResult:
+def _solve(samples, centre, K, cfg: RunConfig, say: Progress, refined: bool, source: str) -> RunResult:
     """5. solve with every method and the held-out validation."""
     ok = [s for s in samples if s.view.accepted]
     if len(ok) < 4:
@@ -237,6 +237,6 @@ def _solve(samples, centre, K, cfg: RunConfig, say: Progress, refined: bool) -> 
         "reprojection_px": float(np.mean([s.view.reprojection_px for s in ok])),
     }
     cal = Calibration(T_flange_cam=best.T_flange_cam, intrinsics=K, method=report.best, residuals=residuals,
-                      n_poses=len(ok), timestamp=now_timestamp())
+                      n_poses=len(ok), timestamp=now_timestamp(), source=source)
     say("solve", 1, 1, f"best method: {report.best}")
     return RunResult(samples, report, cal, report.T_base_board, refined)

@@ -103,7 +103,7 @@ def _json(result, truth, out, written) -> dict:
            "spread": {"translation_m": rep.spread_translation_m, "rotation_deg": rep.spread_rotation_deg},
            "n_poses": len(result.samples), "n_accepted": len(result.accepted),
            "rejected": [{"pose": s.index, "reason": s.view.reason} for s in result.samples if not s.view.accepted],
-           "refined": result.refined, "out": str(out), "written": written}
+           "refined": result.refined, "source": result.calibration.source, "out": str(out), "written": written}
     if truth is not None:
         e = pose_error(rep.T_flange_cam, truth)
         doc["truth"] = truth.tolist()
@@ -194,7 +194,7 @@ def command(backend, n_poses, board_path, out, force, manual, mock_mount, seed, 
     prog, say = _progress_printer(err, quiet=as_json and not sys.stderr.isatty(), plain=backend == "real")
     with rig, prog:
         result = run_calibration(rig, board, cfg, prior=prior, collision=CollisionChecker(), progress=say,
-                                 manual=ask, confirm=confirm)
+                                 manual=ask, confirm=confirm, source=backend)
     written, refusal = True, None
     try:
         save_calibration(result.calibration, out, force=force)
