@@ -27,10 +27,10 @@ def _ch():
 @pytest.fixture
 def rig():
     ch = _ch()
-    mock = MockPiper(ch, realtime=False).start()
+    mock = MockPiper(ch, realtime=False, enabled=True).start()
+    mock.reset(READY_Q)  # start at the ready pose, motors on (no 1.4 s move from the rest pose)
     arm = PiperArm(ch, "virtual", clock=mock.clock).connect()
     arm.enable()
-    arm.move_to(READY_Q)
     yield mock, arm
     arm.disconnect()
     mock.stop()
