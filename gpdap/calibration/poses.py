@@ -119,7 +119,7 @@ def plan_poses(n: int, board: BoardConfig, T_base_board: np.ndarray, T_flange_ca
         feas_T.append(forward_kinematics(ik.q, "flange") @ T_flange_cam)
     if len(feas_q) < n:
         raise CalibrationError(f"only {len(feas_q)} of {n_cand} candidate poses facing the board are reachable "
-                               f"and collision-free, {n} needed; move the board closer to the arm (about 0.3 m "
+                               f"and collision-free, {n} needed; move the board nearer the arm (about 0.38 m "
                                f"in front of the base) or ask for fewer --poses")
     Q, Ts = np.array(feas_q), np.array(feas_T)
     # Greedy farthest-point over camera orientation relative to the board (+ position, 1 rad ~ 0.2 m).

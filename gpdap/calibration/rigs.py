@@ -72,13 +72,15 @@ class MockRig:
     """Mock world + MockPiper + PiperArm (simulated clock) + MockD405. Use as a context manager."""
 
     def __init__(self, board: BoardConfig, T_flange_cam: np.ndarray | None = None, *, seed: int = 0,
-                 resolution=(848, 480), T_base_board: np.ndarray | None = None, settle_s: float = 0.1):
+                 resolution=(848, 480), T_base_board: np.ndarray | None = None, settle_s: float = 0.1,
+                 board_centre=NOMINAL_BOARD_CENTRE):
         from sim_mock.camera import MockD405
         from sim_mock.world import DEFAULT_T_FLANGE_CAM, BoardSpec, World
 
         gc.collect()  # free dropped Worlds' render contexts now, before this one's GL context exists (see _free_gl)
         self.truth_T_flange_cam = np.array(DEFAULT_T_FLANGE_CAM if T_flange_cam is None else T_flange_cam, float)
-        self.truth_T_base_board = mock_board_pose(board, seed) if T_base_board is None else np.asarray(T_base_board)
+        self.truth_T_base_board = (mock_board_pose(board, seed, board_centre) if T_base_board is None
+                                   else np.asarray(T_base_board, dtype=float))
         self._tmp = tempfile.TemporaryDirectory(prefix="gpdap-calib-")
         png = Path(self._tmp.name) / "board.png"
         img, ppm, m_px = board.raster(MOCK_TEXTURE_PX_PER_M, MOCK_BOARD_MARGIN)

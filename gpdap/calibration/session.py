@@ -14,7 +14,7 @@ A :class:`Rig` is whatever moves the arm and takes pictures (the mock or the rea
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
@@ -89,7 +89,6 @@ class RunResult:
     calibration: Calibration
     T_base_board: np.ndarray  # (4, 4) estimated
     refined: bool = False  # the wide poses were planned with a first estimate from the explore poses
-    extra: dict = field(default_factory=dict)
 
     @property
     def accepted(self) -> list[Sample]:

@@ -152,10 +152,12 @@ def _manual_prompt(console):
 @click.option("--dpi", type=click.IntRange(72, 2400), default=300, show_default=True, help="DPI for --print-board.")
 @click.option("--resolution", type=click.Choice(["848x480", "640x480", "424x240"]), default="848x480",
               show_default=True, help="Mock camera resolution.")
+@click.option("--board-at", nargs=2, type=float, default=(0.38, 0.0), show_default=True, metavar="X Y",
+              help="Where the board's centre lies on the table, in the base frame [m] (the mock puts it there).")
 @click.option("--channel", default="can0", show_default=True, help="Real only: CAN channel of the arm.")
 @click.option("--yes", "-y", is_flag=True, help="Real only: do not ask before moving.")
 def command(backend, n_poses, board_path, out, force, manual, mock_mount, seed, as_json, print_board, dpi,
-            resolution, channel, yes):
+            resolution, board_at, channel, yes):
     from rich.console import Console
 
     from gpdap.calibration.board import load_board, write_board_image
@@ -175,12 +177,13 @@ def command(backend, n_poses, board_path, out, force, manual, mock_mount, seed, 
     from gpdap.kinematics.collision import CollisionChecker
 
     err = Console(stderr=True)
-    cfg = RunConfig(n_poses=n_poses, seed=seed)
+    cfg = RunConfig(n_poses=n_poses, seed=seed, board_centre=tuple(board_at))
     truth = None
     prior = NOMINAL_T_FLANGE_CAM
     if backend == "mock":
         w, h = (int(v) for v in resolution.split("x"))
-        rig = MockRig(board, mount_from_xyz_rpy(*mock_mount) if mock_mount else None, seed=seed, resolution=(w, h))
+        rig = MockRig(board, mount_from_xyz_rpy(*mock_mount) if mock_mount else None, seed=seed, resolution=(w, h),
+                      board_centre=cfg.board_centre)
         truth = rig.truth_T_flange_cam
         confirm = ask = None
     else:
