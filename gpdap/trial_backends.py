@@ -124,6 +124,7 @@ class MockBackend:
         try:
             if arm is not None and arm.is_connected:
                 arm.stop()  # leave the arm stopped (damped e-stop), always
+                arm.wait(0.01)  # simulated clock: let the mock firmware take the stop before it is shut down
         finally:
             if arm is not None:
                 arm.disconnect()

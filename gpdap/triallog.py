@@ -242,6 +242,7 @@ class TrialLog:
     frames: list[dict] = field(default_factory=list)  # raw image messages (decode with decode_frame)
     transforms: list[dict] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
+    camera_calibration: dict | None = None  # the first foxglove.CameraCalibration message
     outcome: dict | None = None
     truncated: bool = False
     complete: bool = False
@@ -328,6 +329,8 @@ class TrialLogReader:
             elif topic == "/gpdap/grasps":
                 arr = np.frombuffer(base64.b64decode(m["data"]), m.get("dtype", "<f4")).reshape(-1, 17)
                 log.grasps.append((m["step"], arr.astype(np.float64)))
+            elif topic == "/camera/calibration" and log.camera_calibration is None:
+                log.camera_calibration = m
             elif topic == "/tf":
                 log.transforms.append(m)
             elif topic == "/gpdap/event":

@@ -1,3 +1,124 @@
-from gpdap.commands._notbuilt import not_built
+"""``gpdap eval``: mock trials per policy and level, a Table-I-style summary, optional JSON rows."""
+from __future__ import annotations
 
-command = not_built("eval", 7)
+import json
+from pathlib import Path
+
+import click
+
+from gpdap.commands.run_trial import trial_options
+
+LEVELS = ("none", "simple", "medium", "hard")
+
+
+def _one(job: dict) -> dict:
+    """Run one trial in a worker (a fresh process: MuJoCo/EGL state is per process)."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from gpdap.commands.run_trial import make_config
+    from gpdap.trial import run_trial
+
+    cfg = make_config(**job["config"])
+    try:
+        return {**job["key"], **run_trial(cfg).to_dict()}
+    except Exception as e:  # noqa: BLE001 -- one broken trial must not lose the whole evaluation
+        return {**job["key"], "success": False, "lifted": False, "collision": False, "steps": 0,
+                "reason": "error", "message": f"{type(e).__name__}: {e}"}
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    rows = []
+    for pol in dict.fromkeys(r["policy_arg"] for r in results):
+        for lvl in dict.fromkeys(r["level_arg"] for r in results):
+            rs = [r for r in results if r["policy_arg"] == pol and r["level_arg"] == lvl]
+            if not rs:
+                continue
+            n = len(rs)
+            rows.append({"policy": pol, "level": lvl, "trials": n,
+                         "success_rate": sum(bool(r["success"]) for r in rs) / n,
+                         "lift_rate": sum(bool(r.get("lifted")) for r in rs) / n,
+                         "collision_rate": sum(bool(r.get("collision")) for r in rs) / n,
+                         "mean_steps": sum(int(r.get("steps", 0)) for r in rs) / n,
+                         "errors": sum(r.get("reason") == "error" for r in rs)})
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    levels = list(dict.fromkeys(r["level"] for r in rows))
+    pols = list(dict.fromkeys(r["policy"] for r in rows))
+    cell = {(r["policy"], r["level"]): r for r in rows}
+    head = f"{'policy':<10}" + "".join(f"{lvl:>22}" for lvl in levels)
+    lines = ["success % (grasp-and-lift %, collision %), n trials per cell", head, "-" * len(head)]
+    for p in pols:
+        s = f"{p:<10}"
+        for lvl in levels:
+            r = cell.get((p, lvl))
+            s += f"{'-':>22}" if r is None else \
+                f"{100 * r['success_rate']:>8.0f} ({100 * r['lift_rate']:3.0f}, {100 * r['collision_rate']:3.0f}) n={r['trials']:<3}"
+        lines.append(s)
+    return "\n".join(lines)
+
+
+@click.command(name="eval")
+@click.option("--policy", "policies", default="static,scan,nbv", show_default=True,
+              help="Comma-separated policies: static, scan, nbv, or paths to exported policies.")
+@click.option("--levels", default="none,simple,medium,hard", show_default=True, help="Comma-separated levels.")
+@click.option("--trials", type=click.IntRange(1), default=50, show_default=True, help="Trials per policy and level.")
+@click.option("--seed", type=click.IntRange(0), default=1000, show_default=True,
+              help="First scene seed: trial i of every policy and level uses seed + i (same scenes for every policy).")
+@click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True, help="Parallel trial processes.")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Write rows {policy, level, trials, success_rate, lift_rate, collision_rate, mean_steps} as JSON.")
+@click.option("--logs", type=click.Path(path_type=Path), default=Path("trials/eval"), show_default=True,
+              help="Folder for the per-trial logs.")
+@trial_options
+def command(policies, levels, trials, seed, workers, out, logs, target_from, steps, detect_every, rate, resolution,
+            placement):
+    """Evaluate policies over many mock trials per level; print a table like the paper's Table I."""
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
+
+    from gpdap.errors import ConfigError
+    from gpdap.policy.baselines import POLICIES
+
+    pols = [p.strip() for p in policies.split(",") if p.strip()]
+    lvls = [v.strip() for v in levels.split(",") if v.strip()]
+    for lvl in lvls:
+        if lvl not in LEVELS:
+            raise ConfigError(f"unknown level {lvl!r}; choose from {', '.join(LEVELS)}")
+    for p in pols:
+        if p not in POLICIES and not Path(p).exists():
+            raise ConfigError(f"unknown policy {p!r}; choose from {', '.join(POLICIES)} or a path to an exported policy")
+    jobs = []
+    for p in pols:
+        for lvl in lvls:
+            for i in range(trials):
+                cfg = dict(backend="mock", policy=p, level=lvl, seed=seed + i, out=str(logs), target_from=target_from,
+                           steps=steps, detect_every=detect_every, rate=rate, resolution=resolution,
+                           placement=placement, log_images=False)
+                jobs.append({"key": {"policy_arg": p, "level_arg": lvl, "seed": seed + i}, "config": cfg})
+    results = []
+    label = f"{len(jobs)} trials ({len(pols)} policies x {len(lvls)} levels x {trials})"
+    with click.progressbar(length=len(jobs), label=label, file=click.get_text_stream("stderr"),
+                           show_pos=True, show_eta=True) as bar:
+        if workers == 1:
+            for j in jobs:
+                results.append(_one(j))
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+                for r in ex.map(_one, jobs):
+                    results.append(r)
+                    bar.update(1)
+    rows = summarise(results)
+    click.echo(format_table(rows))
+    errs = [r for r in results if r.get("reason") == "error"]
+    for r in errs[:5]:
+        click.echo(f"  error in {r['policy_arg']}/{r['level_arg']}/seed {r['seed']}: {r['message']}", err=True)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"command": "gpdap eval", "seed": seed, "trials": trials, "rows": rows,
+                                   "results": [{k: v for k, v in r.items() if k != "q_replayed"} for r in results]},
+                                  indent=1))
+        click.echo(f"wrote {out}")

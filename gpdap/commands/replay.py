@@ -57,6 +57,12 @@ def plot_log(log, out: Path) -> None:
     plt.close(fig)
 
 
+def _confirm(scene, plan) -> bool:
+    from gpdap.commands.run_trial import _confirm_real
+
+    return _confirm_real(scene, plan)
+
+
 @click.command(name="replay")
 @click.argument("trial", type=click.Path(path_type=Path))
 @click.option("--plot", "plot_path", type=click.Path(path_type=Path), help="Write joint trajectories, visibility, "
@@ -92,14 +98,17 @@ def command(trial: Path, plot_path, view_path, execute, backend, can_channel, ca
         plot_log(log, plot_path)
         summary["plot"] = str(plot_path)
     if view_path:
-        from gpdap.replay_view import write_rerun
+        from gpdap.replaying import write_rerun
 
         summary["view"] = str(write_rerun(log, view_path))
     if execute:
-        from gpdap.trial import replay_execute
+        from gpdap.replaying import replay_execute
 
-        summary["execute"] = replay_execute(log, backend=backend, can_channel=can_channel, calib=calib,
-                                            progress=None if as_json else click.echo)
+        ex = replay_execute(log, backend=backend, can_channel=can_channel, calib=calib,
+                            progress=None if as_json else (lambda m: click.echo(m, err=True)),
+                            confirm=None if backend == "mock" else _confirm)
+        ex.pop("q_replayed", None)
+        summary["execute"] = ex
     if as_json:
         click.echo(json.dumps(summary, default=str))
         return

@@ -1,3 +1,109 @@
-from gpdap.commands._notbuilt import not_built
+"""``gpdap run-trial``: one GPD-AP trial on the mock (default) or the real arm."""
+from __future__ import annotations
 
-command = not_built("run-trial", 7)
+import json
+from pathlib import Path
+
+import click
+
+RESOLUTIONS = {"424x240": (424, 240), "640x480": (640, 480), "848x480": (848, 480)}
+
+
+def trial_options(f):
+    """Options shared by run-trial and eval."""
+    opts = [
+        click.option("--target-from", type=click.Choice(["layout", "color"]), default="layout", show_default=True,
+                     help="Where the target ROI comes from: the scene spec's target box, or an HSV mask of its colour."),
+        click.option("--steps", type=click.IntRange(1, 500), default=40, show_default=True,
+                     help="Step limit T (policy steps); the grasp is forced at T."),
+        click.option("--detect-every", type=click.IntRange(1, 100), default=2, show_default=True,
+                     help="Grasp detection every N policy steps (and at step 0)."),
+        click.option("--rate", type=click.FloatRange(0.1, 50), default=2.0, show_default=True,
+                     help="Policy rate [Hz]: each step streams at least 1/rate s of motion."),
+        click.option("--resolution", type=click.Choice(list(RESOLUTIONS)), default="424x240", show_default=True,
+                     help="Wrist image the detector and policy see."),
+        click.option("--placement", type=click.Choice(["reset", "random"]), default="reset", show_default=True,
+                     help="Scene generation: the paper's reset module, or plain random placement."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def make_config(*, backend="mock", policy="nbv", level="medium", seed=0, can_channel="can0", calib=None,
+                out="trials", target_from="layout", steps=40, detect_every=2, rate=2.0, resolution="424x240",
+                placement="reset", log_images=True):
+    from gpdap.policy.spec import ActionSpec, PolicySpec
+    from gpdap.trial import TrialConfig
+
+    w, h = RESOLUTIONS[resolution]
+    spec = PolicySpec(max_steps=steps, detect_every=detect_every, camera_width=w, camera_height=h,
+                      action=ActionSpec(policy_rate_hz=rate))
+    return TrialConfig(backend=backend, policy=policy, level=level, seed=seed, can_channel=can_channel,
+                       calib=None if calib is None else str(calib), out_dir=str(out), target_from=target_from,
+                       spec=spec, placement=placement, log_images=log_images)
+
+
+def _confirm_real(scene: dict, plan) -> bool:
+    import numpy as np
+
+    click.echo("Lay out the scene (print it with `gpdap scene --level L --seed S --png layout.png`):")
+    for b in [scene["target"], *scene.get("obstacles", ())]:
+        c, s = np.round(b["center"], 3).tolist(), np.round(b["size"], 3).tolist()
+        click.echo(f"  {b['name']:<12} centre {c} m  size {s} m  yaw {np.rad2deg(b['yaw']):.1f} deg")
+    q0, q1 = plan.q[0], plan.q[-1]
+    click.echo(f"First motion: {np.round(np.rad2deg(q0), 1).tolist()} -> {np.round(np.rad2deg(q1), 1).tolist()} deg "
+               f"in {plan.duration:.2f} s")
+    return click.confirm("Scene laid out and the path clear; move the arm?", default=False)
+
+
+@click.command(name="run-trial")
+@click.option("--backend", type=click.Choice(["mock", "real"]), default="mock", show_default=True,
+              help="mock: MuJoCo behind the real CAN driver; real: the arm on CAN and the D405.")
+@click.option("--policy", default="nbv", show_default=True, help="static, scan, nbv, or a path to an exported policy.")
+@click.option("--level", type=click.Choice(["none", "simple", "medium", "hard"]), default="medium", show_default=True,
+              help="Obstacle level of the reset module's scene (0/2/3/5 obstacles).")
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Scene (and noise) seed.")
+@click.option("--can", "can_channel", default="can0", show_default=True, help="CAN interface of the real arm.")
+@click.option("--calib", type=click.Path(path_type=Path), default=None,
+              help="Hand-eye calibration YAML (required on the real arm; the mock uses its true mount without it).")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("trials"), show_default=True,
+              help="Folder for the trial log (.mcap).")
+@trial_options
+@click.option("--yes", is_flag=True, help="Real backend: do not ask for confirmation before moving.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result on stdout.")
+def command(backend, policy, level, seed, can_channel, calib, out, target_from, steps, detect_every, rate,
+            resolution, placement, yes, as_json):
+    """Run one trial: perceive, fuse grasps, act, stream at 200 Hz through the CAN driver, grasp, judge, log.
+
+    Success as in the paper: target visibility >= 80 % reached, TCP within 10 cm of the target, no
+    collision. The log (MCAP, opens in Foxglove) goes to --out; `gpdap replay` reads it.
+    """
+    from gpdap.trial import run_trial
+
+    cfg = make_config(backend=backend, policy=policy, level=level, seed=seed, can_channel=can_channel, calib=calib,
+                      out=out, target_from=target_from, steps=steps, detect_every=detect_every, rate=rate,
+                      resolution=resolution, placement=placement)
+
+    def progress(step, T, m):
+        vis = "  n/a" if m.get("visibility") is None else f"{100 * m['visibility']:4.0f}%"
+        dist = "  n/a" if m.get("distance") is None else f"{m['distance']:.3f} m"
+        click.echo(f"\rstep {step + 1:>3}/{T}  visibility {vis}  ROI score {m['roi_score']:.2f}  "
+                   f"grasps {m['fused']:>4} ({m['roi_grasps']} in ROI)  distance {dist}   ", nl=False, err=True)
+
+    confirm = None if (backend == "mock" or yes) else _confirm_real
+    res = run_trial(cfg, progress=progress, confirm=confirm)
+    click.echo("", err=True)
+    d = res.to_dict()
+    if as_json:
+        click.echo(json.dumps(d))
+    else:
+        verdict = click.style("SUCCESS", fg="green") if res.success else click.style("FAILURE", fg="red")
+        click.echo(f"{verdict}: {res.reason} - {res.message}")
+        md = "n/a" if res.min_distance is None else f"{res.min_distance:.3f} m"
+        click.echo(f"  max visibility {100 * res.max_visibility:.0f}%  min distance {md}  collision {res.collision}  "
+                   f"lifted {res.lifted}")
+        click.echo(f"  steps {res.steps}  sim time {res.sim_time:.2f} s  wall time {res.wall_time:.2f} s  "
+                   f"(x{res.sim_time / max(res.wall_time, 1e-9):.1f} real time)")
+        click.echo(f"  log {res.log}")
+    return 0 if res.success else 3

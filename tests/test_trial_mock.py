@@ -1,0 +1,67 @@
+"""Full mock trials through the real CAN driver (PiperArm <-> MockPiper on a python-can virtual bus)."""
+import numpy as np
+import pytest
+
+from gpdap.commands.run_trial import make_config
+from gpdap.drivers import piper_protocol as pp
+from gpdap.policy.base import Action
+from gpdap.trial import run_trial
+from gpdap.trial_backends import MockBackend
+from gpdap.triallog import read_log
+
+
+def _run(tmp_path, policy, level="none", seed=0, steps=4, **kw):
+    cfg = make_config(policy=policy if isinstance(policy, str) else "static", level=level, seed=seed, steps=steps,
+                      out=tmp_path, **kw)
+    backend = MockBackend(cfg)
+    res = run_trial(cfg, policy=None if isinstance(policy, str) else policy, backend=backend)
+    return cfg, backend, res
+
+
+@pytest.mark.parametrize("policy", ["static", "scan", "nbv"])
+def test_baseline_trial_through_the_can_driver(tmp_path, policy):
+    cfg, backend, res = _run(tmp_path, policy, steps=3)
+    assert res.reason in ("grasped", "no_target_grasp", "step_limit"), res.message
+    assert 1 <= res.steps <= 3 and res.sim_time > 0 and res.wall_time > 0
+    # the firmware received real joint frames: the commands went over the bus
+    joint_frames = [c for _, c in backend.mock.received if isinstance(c, pp.JointTarget)]  # 3 frames per command
+    assert len(joint_frames) > 60
+    assert backend.mock.estop, "the arm must be left stopped"
+    log = read_log(res.log)
+    assert log.complete and log.outcome["reason"] == res.reason
+    assert abs(len(log.command_q) - len(joint_frames) / 3) <= 2 and len(log.steps) == res.steps
+    # 200 Hz: consecutive commands 5 ms apart (a new stream starts in the cycle the last one ended);
+    # the feedback tracked the commands within 1 deg
+    d = np.diff(log.command_t)
+    assert np.all(d <= 0.005 + 1e-6) and np.mean(np.isclose(d, 0.005, atol=1e-6)) > 0.9
+    assert np.rad2deg(np.abs(log.joint_q[5:] - log.command_q[4:-1]).max()) < 1.0
+    if policy == "static":
+        assert res.steps == 1 and res.grasp_attempted
+
+
+class _Broken:
+    name = "broken"
+
+    def __init__(self, action):
+        self.action = action
+
+    def reset(self, scene_info):
+        pass
+
+    def act(self, obs):
+        return self.action
+
+
+@pytest.mark.parametrize("action, words", [
+    (Action(np.array([np.nan, 0.0, 0.0]), np.zeros(3)), "non-finite"),
+    (Action(np.array([0.0, 0.0, 3.0]), np.zeros(3)), "huge"),
+])
+def test_nan_or_huge_action_stops_the_trial_safely(tmp_path, action, words):
+    cfg, backend, res = _run(tmp_path, _Broken(action), steps=5, detect_every=10)
+    assert res.reason == "policy_error" and words in res.message and not res.success
+    assert backend.mock.estop  # stopped
+    q_end = backend.world.arm_qpos()
+    log = read_log(res.log)
+    # nothing was streamed after the bad action: the arm stayed where the last command put it
+    assert np.rad2deg(np.abs(q_end - log.command_q[-1]).max()) < 1.0
+    assert any(e["kind"] == "policy_error" for e in log.events)
