@@ -7,6 +7,7 @@ stays fast (no torch/mujoco import) and a command's heavy imports happen only wh
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 import click
@@ -58,6 +59,8 @@ def cli():
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: gpdap errors become one line on stderr and a non-zero exit code."""
+    # The mock renders offscreen; set before any command imports mujoco (a user's own value wins).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         rv = cli.main(args=argv, prog_name="gpdap", standalone_mode=False)
         if isinstance(rv, int):
