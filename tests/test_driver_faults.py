@@ -176,3 +176,15 @@ def test_ctrl_c_on_the_simulated_clock_is_deterministic(rig):
     arm.wait(0.02)
     n_joint, t_stop, late = after(mock, 0.0)
     assert mock.estop and t_stop is not None and late == []
+
+
+def test_stale_feedback_before_a_stream_sends_nothing(rig):
+    mock, arm = rig
+    mock.faults.stop_feedback = True
+    arm.wait(0.1)
+    n0 = len([c for _, c in mock.received if isinstance(c, pp.JointTarget)])
+    with pytest.raises(DriverTimeoutError) as e:
+        arm.stream(stream_long(arm))
+    assert e.value.result.n_sent == 0 and not e.value.result.completed
+    arm.wait(0.02)
+    assert len([c for _, c in mock.received if isinstance(c, pp.JointTarget)]) == n0

@@ -397,10 +397,6 @@ class PiperArm:
             G = np.array([self.safety.check_gripper(w) for w in np.asarray(gripper, float).reshape(-1)])
             if G.shape != (N,):
                 raise ConfigError(f"gripper needs one width per trajectory sample ({N}), got {G.shape[0]}")
-        now = self.clock.now()
-        self._watchdog(now)
-        q_prev = self.state.q.copy()
-        self.safety.check_trajectory(Q, q_prev)
         T, QC, QF, TF = np.full(N, np.nan), np.full((N, 6), np.nan), np.full((N, 6), np.nan), np.full(N, np.nan)
         timer = CycleTimer(dt, self.clock, name=f"PiperArm.stream {self.channel}")
         mode = pp.encode_mode(speed_percent=self.config.speed_percent)
@@ -410,6 +406,13 @@ class PiperArm:
             return StreamResult(t=T[:k], q_cmd=QC[:k], q_fb=QF[:k], t_fb=TF[:k], gripper_cmd=None if G is None else G[:k],
                                 stats=timer.stats(), completed=completed, error=error)
 
+        try:  # before the first frame: refuse without sending anything (the arm holds where it is)
+            self._watchdog(self.clock.now())
+            q_prev = self.state.q.copy()
+            self.safety.check_trajectory(Q, q_prev)
+        except (DriverError, SafetyError) as e:
+            e.result = result(False, str(e))
+            raise
         try:
             timer.start()
             for k in range(N):  # noqa: B007 -- k is read by result()
