@@ -145,6 +145,11 @@ class RealBackend:
             raise ConfigError("the real backend needs a hand-eye calibration: pass --calib calib/handeye.yaml "
                               "(make one with `gpdap calibrate --backend real`)")
         cal = load_calibration(config.calib)  # CalibrationError names the file and the problem
+        if getattr(cal, "source", "real") != "real":
+            from gpdap.errors import CalibrationError
+
+            raise CalibrationError(f"{config.calib}: is a {cal.source} calibration, not one of the real arm; run "
+                                   f"`gpdap calibrate --backend real --out {config.calib}`")
         self.T_flange_cam = np.asarray(cal.T_flange_cam, float)
         self.calibration = {"source": str(config.calib), "T_flange_cam": self.T_flange_cam.tolist(),
                             "method": cal.method, "residuals": dict(cal.residuals)}
