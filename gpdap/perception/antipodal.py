@@ -38,7 +38,7 @@ class AntipodalConfig:
     normal_k: int = 12  # neighbours for PCA normals
     num_seeds: int = 96
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
-    n_angles: int = 6  # closing-axis turns over 180 deg
+    n_angles: int = 6  # closing axes per seed: two voted directions, their perpendiculars, then evenly spread
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
     tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -20.0, 20.0, -35.0, 35.0, -50.0, 50.0, -65.0, 65.0]))  # [rad] approach turned about closing
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
@@ -315,10 +315,12 @@ def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.
     of directions modulo 180 deg; the closing axes are the strongest direction, the next peak at
     least 30 deg away, each with its perpendicular, then evenly spread angles."""
     S = nu.shape[0]
-    w = np.concatenate([np.hypot(nu, nv), np.hypot(bu, bv)], axis=1) * np.tile(valid, 2)
-    th = np.mod(np.concatenate([np.arctan2(nv, nu), np.arctan2(bv, bu)], axis=1), np.pi)
+    cu, cv = np.concatenate([nu, bu], axis=1), np.concatenate([nv, bv], axis=1)  # (S, 2K)
+    w = np.hypot(cu, cv) * np.tile(valid, 2)
+    si, ki = np.nonzero(w > 0.2)  # only clear votes
+    th = np.mod(np.arctan2(cv[si, ki], cu[si, ki]), np.pi)
     b = np.minimum((th / np.pi * bins).astype(np.int64), bins - 1)
-    hist = np.bincount((np.arange(S)[:, None] * bins + b).ravel(), w.ravel(), S * bins).reshape(S, bins)
+    hist = np.bincount(si * bins + b, w[si, ki], S * bins).reshape(S, bins)
     hist = hist + 0.5 * (np.roll(hist, 1, axis=1) + np.roll(hist, -1, axis=1))
     step = np.pi / bins
     p1 = np.argmax(hist, axis=1)
