@@ -4,7 +4,7 @@ import pytest
 
 from gpdap.errors import ConfigError
 from gpdap.kinematics.model import GRIPPER_STROKE
-from gpdap.perception.antipodal import AntipodalConfig, AntipodalDetector
+from gpdap.perception.antipodal import AntipodalConfig, AntipodalDetector, plane_in_camera
 from gpdap.perception.grasps import GraspDetector, GraspGroup
 
 
@@ -135,3 +135,21 @@ def test_seedable_and_degenerate_inputs():
         AntipodalConfig(depths=(0.1,))
     with pytest.raises(ConfigError):
         AntipodalConfig(stroke=0.2)
+
+
+def test_known_support_plane_keeps_fingers_above_a_cropped_table():
+    size = (0.04, 0.05, 0.05)
+    pts, T = box_scene([(size, (0.0, 0.0), 0.3)])
+    base = pts @ T[:3, :3].T + T[:3, 3]
+    cropped = pts[base[:, 2] > 0.004]  # the table removed, as a pipeline cropping above it would
+    det = AntipodalDetector()
+    g = det.detect(cropped, support=plane_in_camera(T)).transform(T)
+    assert len(g) >= 1
+    cfg = det.config
+    for R, t, w, d in zip(g.rotations, g.translations, g.widths, g.depths):
+        for x in (d - cfg.finger_length, d):
+            for y in (-(w / 2 + cfg.finger_thickness), w / 2 + cfg.finger_thickness):
+                for z in (-cfg.finger_height / 2, cfg.finger_height / 2):
+                    assert (t + R @ [x, y, z])[2] > 0.0
+    n, o = plane_in_camera(T)
+    np.testing.assert_allclose(base[:50, 2], pts[:50] @ n + o, atol=1e-12)  # signed height above the table

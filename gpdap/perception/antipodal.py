@@ -8,15 +8,24 @@ Pipeline, in the camera frame (points in metres):
 2. find the dominant plane (RANSAC); when the rest of the cloud lies on the camera's side of it,
    it is the support (table) and seeds are drawn from the other points only, while the collision
    filter still sees every point;
-3. at each seed, GPG-style frames: approach = -normal, closing axis turned about the approach in
-   ``n_angles`` steps over 180 deg, fingertips ``depths`` past the surface;
+3. seeds spread over the cloud (one per ``seed_spacing`` cell); at each, GPG-style frames:
+   approach = -normal, closing axes from a vote of the neighbours' normals and edge vectors (the
+   box's face directions and their perpendiculars), fingertips ``depths`` past the surface;
 4. per candidate: the points between the finger pads give the object's extent along the closing
    axis (the grasp is re-centred on it; width = extent + 2 margins, within the 70 mm stroke) and
    the two contact patches; each patch's quality is how far its normals sit inside the friction
    cone (half-angle atan(mu)) around the closing axis, mapped to [0, 1]; the score is the
    geometric mean of both sides times a contact-support factor;
-5. a model-free collision filter: no cloud point may lie inside either finger (full opening
-   width) or the palm; then NMS and the best ``max_grasps``.
+5. variants with the approach turned about the closing axis (``tilts``: same contacts, more
+   ways for the arm to reach), scores scaled down by up to ``view_weight`` the further the
+   approach is from the camera's line of sight (the wrist reached the camera's viewpoint);
+6. a model-free collision filter, best candidates first: no cloud point inside either finger
+   or the palm (PiPER geometry from ``gpdap.kinematics.model``), and no finger or palm corner
+   below the support plane (the table is solid, though only its surface is seen); then NMS
+   (symmetric about the approach) and the best ``max_grasps``, sorted by score.
+
+Pass the table plane with ``detect(..., support=plane_in_camera(T_base_cam))`` when the cloud
+was cropped above the table, so the filter still keeps the fingers out of it.
 """
 from __future__ import annotations
 
@@ -40,7 +49,8 @@ class AntipodalConfig:
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing axes per seed: two voted directions, their perpendiculars, then evenly spread
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
-    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -20.0, 20.0, -35.0, 35.0, -50.0, 50.0, -65.0, 65.0]))  # [rad] approach turned about closing
+    # [rad] the approach turned about the closing axis (same contacts; variants for reach)
+    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -20.0, 20.0, -35.0, 35.0, -50.0, 50.0, -65.0, 65.0]))
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
@@ -50,8 +60,6 @@ class AntipodalConfig:
     pad_length: float = 0.05  # [m] contact pad, ending at the fingertip
     finger_length: float = 0.075  # [m] fingertip to palm
     palm_size: tuple[float, float, float] = (0.09, 0.11, 0.06)  # [m] along approach, closing, height
-    neighbourhood: float = 0.08  # [m] radius of the points a candidate looks at
-    max_neighbours: int = 768
     min_points: int = 6  # points between the pads
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
@@ -74,6 +82,15 @@ class AntipodalConfig:
             raise ConfigError(f"stroke must be in (0, {GRIPPER_STROKE}] m, got {self.stroke}")
         if self.friction <= 0:
             raise ConfigError(f"friction must be > 0, got {self.friction}")
+
+
+def plane_in_camera(T_base_cam: np.ndarray, normal_base=(0.0, 0.0, 1.0), offset_base: float = 0.0):
+    """A base-frame plane ``n . p + o = 0`` (default the table top z = 0) as (normal, offset) in the
+    camera frame, for :meth:`AntipodalDetector.detect`'s ``support``."""
+    T = np.asarray(T_base_cam, dtype=np.float64)
+    n_b = np.asarray(normal_base, dtype=np.float64)
+    n_c = T[:3, :3].T @ n_b
+    return n_c, float(n_b @ T[:3, 3] + offset_base)
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -147,7 +164,11 @@ class AntipodalDetector:
         self._rng = np.random.default_rng(self.config.seed)
         self._plane = None  # (normal, offset) of the support plane found in the last cloud
 
-    def detect(self, points_cam: np.ndarray, colors: np.ndarray | None = None) -> GraspGroup:
+    def detect(self, points_cam: np.ndarray, colors: np.ndarray | None = None, *,
+               support: tuple[np.ndarray, float] | None = None) -> GraspGroup:
+        """Grasps (camera frame, best first) on a cloud (N, 3) [m] in the camera's optical frame.
+        ``support``: the table plane (normal, offset) in the camera frame, when known (see
+        :func:`plane_in_camera`); else it is searched for in the cloud."""
         cfg = self.config
         pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
         pts = pts[np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)] if pts.size else pts
@@ -157,8 +178,15 @@ class AntipodalDetector:
         tree = cKDTree(P)
         Pc = voxel_downsample(P, cfg.collision_voxel)  # coarser cloud for the collision filter
         tree_c = cKDTree(Pc)
-        plane, self._plane = (support_plane_mask(P, self._rng, cfg.plane_tol) if cfg.support_plane
-                          else (np.zeros(len(P), bool), None))
+        if support is not None:
+            n, o = np.asarray(support[0], dtype=np.float64), float(support[1])
+            n, o = (n, o) if o > 0 else (-n, -o)  # positive on the camera's side
+            self._plane = (n, o)
+            plane = np.abs(P @ n + o) < cfg.plane_tol
+        elif cfg.support_plane:
+            plane, self._plane = support_plane_mask(P, self._rng, cfg.plane_tol)
+        else:
+            plane, self._plane = np.zeros(len(P), bool), None
         rest = np.flatnonzero(~plane)
         if rest.size < cfg.min_points:
             return GraspGroup()
