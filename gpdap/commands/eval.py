@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import click
@@ -100,7 +101,7 @@ def command(policies, levels, trials, seed, workers, out, logs, target_from, ste
                 jobs.append({"key": {"policy_arg": p, "level_arg": lvl, "seed": seed + i}, "config": cfg})
     results = []
     label = f"{len(jobs)} trials ({len(pols)} policies x {len(lvls)} levels x {trials})"
-    with click.progressbar(length=len(jobs), label=label, file=click.get_text_stream("stderr"),
+    with click.progressbar(length=len(jobs), label=label, file=sys.stderr,
                            show_pos=True, show_eta=True) as bar:
         if workers == 1:
             for j in jobs:

@@ -1,0 +1,40 @@
+"""eval: per-policy/level aggregation, the Table-I-style table, the JSON rows, bad input in one line."""
+import json
+
+from gpdap.cli import main
+from gpdap.commands.eval import format_table, summarise
+
+
+def test_summarise_and_table():
+    rs = [{"policy_arg": "static", "level_arg": "hard", "success": s, "lifted": l, "collision": c, "steps": n}
+          for s, l, c, n in [(True, True, False, 1), (False, False, True, 3), (False, False, False, 2),
+                             (True, False, False, 2)]]
+    rs.append({"policy_arg": "nbv", "level_arg": "hard", "success": True, "lifted": True, "collision": False, "steps": 9})
+    rows = summarise(rs)
+    st = next(r for r in rows if r["policy"] == "static")
+    assert st == {"policy": "static", "level": "hard", "trials": 4, "success_rate": 0.5, "lift_rate": 0.25,
+                  "collision_rate": 0.25, "mean_steps": 2.0, "errors": 0}
+    table = format_table(rows)
+    assert "static" in table and "nbv" in table and "50 ( 25,  25) n=4" in table
+
+
+def test_eval_cli_writes_rows(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    rc = main(["eval", "--policy", "static", "--levels", "none", "--trials", "1", "--steps", "1", "--workers", "1",
+               "--seed", "0", "--out", str(out), "--logs", str(tmp_path / "logs")])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "static" in text and "none" in text
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 1
+    assert {"policy", "level", "trials", "success_rate", "lift_rate", "collision_rate", "mean_steps"} <= set(rows[0])
+    assert rows[0]["trials"] == 1 and rows[0]["mean_steps"] == 1 and rows[0]["errors"] == 0
+    assert len(list((tmp_path / "logs").glob("*.mcap"))) == 1
+
+
+def test_eval_bad_input(capsys):
+    assert main(["eval", "--levels", "none,extreme", "--trials", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "extreme" in err and "none, simple, medium, hard" in err
+    assert main(["eval", "--policy", "magic", "--trials", "1"]) == 1
+    assert "magic" in capsys.readouterr().err
