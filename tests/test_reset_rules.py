@@ -35,6 +35,12 @@ def test_counts_no_overlaps_reachable(placement):
             assert any(solve_ik(T, s.initial_q).success for T in grasp_candidates(t.center, t.size, t.yaw))
 
 
+def test_crowded_random_scene_falls_back_to_the_obstacle_area():
+    s = generate_scene("hard", 48, "random")  # five obstacles do not fit the square beside this target
+    assert len(s.obstacles) == 5
+    assert not all(abs(o.center[0] - 0.52) <= 0.12 and abs(o.center[1]) <= 0.12 for o in s.obstacles)
+
+
 def test_box_overlap_detects_and_clears():
     from sim_mock.scene_spec import SceneBox
 
