@@ -1,0 +1,113 @@
+"""D405Camera against recordings written from synthetic frames by a librealsense software device."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpdap.drivers.camera import Intrinsics, RGBDFrame
+from gpdap.drivers.d405 import D405Camera, D405Config, PlaybackEnded
+from gpdap.drivers.d405_io import write_recording
+
+W, H, N = 64, 48, 6
+INTR = Intrinsics(fx=60.0, fy=61.0, cx=31.5, cy=23.5, width=W, height=H,
+                  distortion=(0.1, 0.01, 0.001, 0.002, 0.0))
+
+
+def _frames(intr=INTR, scale=0.0001):
+    """N frames whose depth and colour encode the frame index; a ramp, some invalid pixels."""
+    out = []
+    for n in range(N):
+        depth = (0.20 + 0.01 * n + 0.001 * np.arange(W, dtype=np.float32)[None, :]).repeat(H, 0)
+        depth = np.round(depth / scale) * scale  # representable in depth units
+        depth[:4, :4] = 0.0
+        color = np.zeros((H, W, 3), np.uint8)
+        color[..., 0] = 10 * n
+        color[..., 1] = np.arange(W, dtype=np.uint8)[None, :]
+        color[..., 2] = np.arange(H, dtype=np.uint8)[:, None]
+        out.append(RGBDFrame(color=color, depth=depth.astype(np.float32), intrinsics=intr, timestamp=0.0))
+    return out
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("d405") / "synthetic.db3"
+    frames = _frames()
+    assert write_recording(path, frames) == N
+    return path, frames
+
+
+def _read_all(cam):
+    got = []
+    while True:
+        try:
+            got.append(cam.read(timeout=2.0))
+        except PlaybackEnded:
+            return got
+
+
+def test_round_trip_unaligned_is_exact(recording):
+    path, frames = recording
+    with D405Camera(playback=path, align_to_color=False) as cam:
+        assert cam.depth_scale == pytest.approx(0.0001, rel=1e-6)
+        i = cam.intrinsics
+        assert (i.fx, i.fy, i.cx, i.cy, i.width, i.height) == (60.0, 61.0, 31.5, 23.5, W, H)
+        assert i.distortion == pytest.approx((0.1, 0.01, 0.001, 0.002, 0.0), abs=1e-7)
+        got = _read_all(cam)
+    # librealsense's syncer hands out the very first depth and colour frames unpaired; we skip those
+    assert len(got) >= N - 1
+    numbers = [f.extra["frame_number"] for f in got]
+    assert numbers == sorted(set(numbers)) and numbers[-1] == N - 1
+    for f in got:
+        src = frames[f.extra["frame_number"]]
+        assert f.depth.dtype == np.float32 and f.depth.shape == (H, W)
+        np.testing.assert_allclose(f.depth, src.depth, atol=1e-6)
+        assert (f.depth[:4, :4] == 0).all()
+        np.testing.assert_array_equal(f.color, src.color)
+        assert f.intrinsics == i
+
+
+def test_round_trip_aligned_keeps_colour_geometry(recording):
+    path, frames = recording
+    with D405Camera(playback=path) as cam:  # align_to_color=True by default
+        assert cam.intrinsics.fx == 60.0 and cam.intrinsics.width == W
+        got = _read_all(cam)
+    assert len(got) >= N - 1
+    for f in got:
+        src = frames[f.extra["frame_number"]]
+        np.testing.assert_array_equal(f.color, src.color)
+        valid = f.depth > 0
+        assert valid.mean() > 0.8  # alignment through identity extrinsics leaves a few holes
+        assert np.abs(f.depth[valid] - src.depth[valid]).max() < 0.002
+
+
+def test_other_depth_scale_survives(tmp_path):
+    path = tmp_path / "mm.db3"
+    frames = _frames(intr=Intrinsics(50.0, 50.0, 32.0, 24.0, W, H), scale=0.001)
+    write_recording(path, frames, depth_scale=0.001)
+    with D405Camera(D405Config(playback=path, align_to_color=False)) as cam:
+        assert cam.depth_scale == pytest.approx(0.001, rel=1e-6)
+        f = cam.read()
+        np.testing.assert_allclose(f.depth, frames[f.extra["frame_number"]].depth, atol=1e-6)
+
+
+def test_post_filters_run_on_playback(recording):
+    path, _ = recording
+    cfg = D405Config(playback=path, spatial_filter=True, temporal_filter=True, hole_filling=True)
+    with D405Camera(cfg) as cam:
+        f = cam.read()
+    assert f.depth.shape == (H, W) and (f.depth[:4, :4] > 0).any()  # hole filling filled the corner
+
+
+def test_read_latest_on_playback_and_end_of_file(recording):
+    path, _ = recording
+    cam = D405Camera(playback=path, align_to_color=False)
+    cam.connect()
+    try:
+        f = cam.read_latest(max_age=0.1)
+        assert f.depth.shape == (H, W)
+        _read_all(cam)
+        with pytest.raises(PlaybackEnded, match="ended after"):
+            cam.read(timeout=0.5)
+    finally:
+        cam.disconnect()
+    assert not cam.is_connected
