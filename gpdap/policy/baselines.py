@@ -71,15 +71,15 @@ class StaticPolicy:
 @dataclass(frozen=True, kw_only=True)
 class ScanConfig:
     center: tuple[float, float, float] = (0.50, 0.0, 0.03)  # [m] the target region the sweep looks at
-    radius: float = 0.30  # [m] camera distance from it (the D405 sees to 0.5 m)
-    elevation: float = np.deg2rad(55.0)
-    azimuths: tuple[float, ...] = tuple(np.deg2rad([0.0, 40.0, -40.0, 0.0]))  # about the base->center line
-    radii_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.75)
+    # the sweep: (azimuth about the base->centre line [deg], elevation [deg], camera distance [m]), in order
+    views: tuple[tuple[float, float, float], ...] = ((0, 55, 0.30), (35, 50, 0.30), (60, 45, 0.28), (-35, 50, 0.30),
+                                                     (-60, 45, 0.28), (0, 75, 0.30), (0, 45, 0.22))
+    rolls: tuple[float, ...] = (0.0, np.pi)
     tolerance: float = 0.01  # [m] a view is reached when the TCP is this close
 
 
 class ScanPolicy:
-    """A fixed sweep of views (skipping those IK cannot reach), a detection at each, then grasp."""
+    """A fixed sweep of views (skipping those IK or the collision check rule out), a detection at each, then grasp."""
 
     name = "scan"
 
@@ -94,21 +94,23 @@ class ScanPolicy:
         base_az = np.arctan2(ctr[1], ctr[0])
         q = np.asarray(scene_info.initial_q, float)
         self.views = []
-        for az, rs in zip(c.azimuths, c.radii_scale):
-            a = base_az + np.pi + az  # the camera sits between the robot and the centre
-            r = c.radius * rs
-            cam = ctr + r * np.array([np.cos(c.elevation) * np.cos(a), np.cos(c.elevation) * np.sin(a), np.sin(c.elevation)])
-            T_goal = look_at(cam, ctr) @ np.linalg.inv(T_tc)
-            res = solve_ik(T_goal, q, restarts=2)
-            if res.success and (scene_info_collision_free(scene_info, res.q)):
-                self.views.append(T_goal)
-                q = res.q
+        for az, el, r in c.views:
+            a, e = base_az + np.pi + np.deg2rad(az), np.deg2rad(el)
+            cam = ctr + r * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+            for roll in c.rolls:
+                T_goal = look_at(cam, ctr, roll) @ np.linalg.inv(T_tc)
+                res = solve_ik(T_goal, q, restarts=1)
+                if res.success and scene_info_collision_free(scene_info, res.q):
+                    self.views.append(T_goal)
+                    q = res.q
+                    break
         self.k = 0
         self.last_detect_at_view = -1
 
     def act(self, observation: Observation) -> Action:
         spec = self.info.spec.action
         steps_left = self.info.spec.max_steps - observation.step
+        self.why = f"view {self.k + 1}/{len(self.views)}"
         while self.k < len(self.views):
             act, ep, er = delta_towards(observation.T_base_tcp, self.views[self.k], spec.max_translation, spec.max_rotation)
             if ep > self.config.tolerance or er > np.deg2rad(3):
@@ -121,6 +123,7 @@ class ScanPolicy:
                 self.k += 1
                 continue
             return Action()
+        self.why += " -> sweep done, grasp"
         return Action.grasp_now()
 
 
