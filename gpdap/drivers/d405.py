@@ -14,6 +14,11 @@ Timestamps (``RGBDFrame.timestamp``, host monotonic seconds):
   ``arrival - stamp`` seen so far (the least-delayed frame), a standard one-way clock estimate;
 * playback: the time the frame was handed out (the recording is not real time); the recorded stamp
   [ms], its domain and the frame number are kept in ``frame.extra``.
+
+Playback opens the recording's sensors with a syncer rather than a pipeline: a pipeline starts a
+playback in real time and can only then be switched, which loses early frames at random. The
+syncer hands out the very first depth and colour frames unpaired; those are skipped, so a
+playback starts at the recording's second frame.
 """
 from __future__ import annotations
 
@@ -168,6 +173,9 @@ class D405Camera(Camera):
     def read_latest(self, max_age: float = 0.1, timeout: float = 1.0) -> RGBDFrame:
         """The newest frame: queued older ones are dropped; refused when older than ``max_age`` [s]."""
         self._require()
+        if self.config.playback is not None:
+            # a recording is not real time: the "newest" frame is the next one, and it is fresh
+            return self.read(timeout)
         latest = None
         while True:  # drain the pipeline's queue, keep only the newest frameset
             got = self._pipe.poll_for_frames()
@@ -175,11 +183,6 @@ class D405Camera(Camera):
                 break
             if _complete(got):
                 latest = got
-        if self.config.playback is not None:
-            # a recording is not real time: "newest" is the next one, and it is always fresh
-            if latest is not None:
-                return self._convert(latest, time.monotonic())
-            return self.read(timeout)
         frame = self._convert(latest, time.monotonic()) if latest is not None else self.read(timeout)
         age = time.monotonic() - frame.timestamp
         if age > max_age:

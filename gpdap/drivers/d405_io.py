@@ -49,7 +49,8 @@ def find_device(serial: str | None):
     rs_ = rs()
     devs = list(rs_.context().query_devices())
     if not devs:
-        raise DriverInitError("no RealSense device found (expected a D405 on USB; check the cable and its USB3 port)")
+        want = f"serial {serial}" if serial is not None else "a D405"
+        raise DriverInitError(f"no RealSense device found (expected {want} on USB; check the cable and its USB3 port)")
     found = ", ".join(describe(d) for d in devs)
     if serial is not None:
         for d in devs:

@@ -137,18 +137,19 @@ def voxel_downsample(points: np.ndarray, voxel: float, colors: np.ndarray | None
     keys = cells[0] + dims[0] * (cells[1] + dims[1] * cells[2])  # (N,)
     ncell = dims[0] * dims[1] * dims[2]
     if ncell <= _DENSE_CELLS:
-        occupied = np.bincount(keys, minlength=ncell) > 0
+        per_cell = np.bincount(keys, minlength=ncell)
+        occupied = per_cell > 0
         lut = np.cumsum(occupied) - 1
         inv = lut[keys]  # (N,) voxel index of each point, voxels in key order
-        m = int(lut[-1]) + 1
+        counts = per_cell[occupied].astype(np.float64)
     else:
         order = np.argsort(keys, kind="stable")
         ks = keys[order]
         new = np.concatenate(([True], ks[1:] != ks[:-1]))
         inv = np.empty(n, dtype=np.int64)
         inv[order] = np.cumsum(new) - 1
-        m = int(inv[order[-1]]) + 1
-    counts = np.bincount(inv, minlength=m).astype(np.float64)
+        counts = np.bincount(inv).astype(np.float64)
+    m = len(counts)
     centroids = np.empty((m, 3), dtype=points.dtype)
     for k in range(3):
         centroids[:, k] = np.bincount(inv, weights=points[:, k], minlength=m) / counts
