@@ -26,11 +26,14 @@ def test_grid_is_kept_and_overruns_are_counted():
 
 
 def test_real_clock_paces_close_to_the_period():
-    timer = CycleTimer(0.005, RealClock())
+    clock = RealClock()
+    timer = CycleTimer(0.005, clock)
+    t0 = clock.now()
     for _ in range(40):
         timer.wait()
     s = timer.stats()
-    assert s.cycles == 40 and 100 < s.rate_hz < 210  # generous: the test machine is shared
+    # never faster than the grid (a starved machine may make it slower: those slots count as missed)
+    assert s.cycles == 40 and s.rate_hz <= 200.5 and clock.now() - t0 >= (39 + s.missed) * 0.005 - 1e-4
 
 
 def test_bad_period_is_refused():

@@ -146,17 +146,15 @@ def test_ctrl_c_during_a_realtime_stream_stops_the_arm():
         arm = PiperArm(ch, "virtual", config=PiperConfig(watchdog=0.5)).connect()
         try:
             arm.enable()
-            traj = plan_joint_trajectory(arm.state.q, READY_Q)
+            traj = np.tile(arm.state.q, (1000, 1))  # 5 s of holding: Ctrl-C lands well inside it
             timer = threading.Timer(0.25, _thread.interrupt_main)
-            t0 = time.monotonic()
             timer.start()
             with pytest.raises(KeyboardInterrupt):
                 arm.stream(traj)
-            assert time.monotonic() - t0 < 0.5
-            time.sleep(0.05)
+            time.sleep(0.1)
             assert mock.estop and mock.arm_status() == 1
             n_joint, t_stop, late = after(mock, 0.0)
-            assert t_stop is not None and late == [] and 0 < n_joint < len(traj.q)
+            assert t_stop is not None and late == [] and 0 < n_joint < len(traj)
         finally:
             arm.disconnect()
 

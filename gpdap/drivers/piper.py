@@ -357,23 +357,23 @@ class PiperArm:
         return self.stream(traj, gripper=gripper)
 
     # --- streaming ----------------------------------------------------------------------------------------
-    def _watchdog(self, now: float) -> None:
+    def _watchdog(self, now: float, stopping: str = "streaming stopped and the arm e-stopped") -> None:
         if self._bus_off:
-            raise DriverOperationError(f"CAN bus-off on {self.channel}: streaming stopped (check wiring/termination and the arm's power)")
+            raise DriverOperationError(f"CAN bus-off on {self.channel}: {stopping} (check wiring/termination and the arm's power)")
         if self._rx_error is not None:
             raise DriverOperationError(f"CAN receive failed on {self.channel}: {self._rx_error}")
         age = now - self._cache.joint_age_ref()
         if not age <= self.config.watchdog:
             raise DriverTimeoutError(f"no joint feedback for {age * 1e3:.0f} ms (watchdog {self.config.watchdog * 1e3:.0f} ms): "
-                                     f"streaming stopped and the arm e-stopped; check the CAN cable and adapter")
+                                     f"{stopping}; check the CAN cable and adapter")
         st = self._cache.status
         if st is not None and (st.arm_status != 0 or st.err_code != 0):
             s = self._cache.snapshot(now)
             raise DriverOperationError(f"the arm reports {s.arm_status_name} (arm_status {s.arm_status}, err_code "
-                                       f"0x{s.err_code:04X}{': ' + s.error_text() if s.err_code else ''}): streaming stopped")
+                                       f"0x{s.err_code:04X}{': ' + s.error_text() if s.err_code else ''}): {stopping}")
         lost = [j + 1 for j, b in enumerate(self._cache.motor_status) if not b & 0x40]
         if lost:
-            raise DriverOperationError(f"motor J{lost[0]} reports disabled: streaming stopped (call enable() again)")
+            raise DriverOperationError(f"motor J{lost[0]} reports disabled: {stopping} (call enable() again)")
 
     def _safe_stop(self) -> None:
         try:
@@ -407,7 +407,7 @@ class PiperArm:
                                 stats=timer.stats(), completed=completed, error=error)
 
         try:  # before the first frame: refuse without sending anything (the arm holds where it is)
-            self._watchdog(self.clock.now())
+            self._watchdog(self.clock.now(), stopping="nothing was sent")
             q_prev = self.state.q.copy()
             self.safety.check_trajectory(Q, q_prev)
         except (DriverError, SafetyError) as e:
