@@ -1,6 +1,6 @@
 """Point-cloud stage timings for one 848x480 D405 frame: median and p95 over 100 frames [ms].
 
-    .venv/bin/python benchmarks/pointcloud.py [--frames 100] [--voxel 0.005] [--threads N]
+    .venv/bin/python benchmarks/pointcloud.py [--frames 100] [--voxel 0.005]
 
 The scene is rendered analytically (a table plane seen from a wrist pose, three boxes, a few
 percent of invalid pixels), so the point counts are those of a real tabletop view.
@@ -64,10 +64,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--voxel", type=float, default=0.005)
-    ap.add_argument("--threads", type=int, default=None, help="BLAS/numpy threads (default: as set)")
     args = ap.parse_args()
-    if args.threads:
-        os.environ["OMP_NUM_THREADS"] = str(args.threads)
     from gpdap.drivers.camera import Intrinsics, RGBDFrame
     from gpdap.perception import pointcloud as pc
 

@@ -111,3 +111,44 @@ def test_read_latest_on_playback_and_end_of_file(recording):
     finally:
         cam.disconnect()
     assert not cam.is_connected
+
+
+def _live_camera_fed_by(path, queue_size=8):
+    """A live-configured D405Camera whose frames come from a recording (real librealsense frames)."""
+    from gpdap.drivers.d405_io import PlaybackSource
+
+    src = PlaybackSource(path, queue_size=queue_size)
+    cam = D405Camera(align_to_color=False)
+    cam._attach(src, src.device, src.streams, "recording")
+    return cam
+
+
+def test_read_latest_drops_queued_frames(recording):
+    import time
+
+    path, frames = recording
+    cam = _live_camera_fed_by(path)
+    try:
+        time.sleep(0.3)  # the playback fills the queue with every frame
+        f = cam.read_latest(max_age=1.0)
+        assert f.extra["frame_number"] == N - 1  # the newest; the older queued ones were dropped
+        np.testing.assert_allclose(f.depth, frames[N - 1].depth, atol=1e-6)
+    finally:
+        cam.disconnect()
+
+
+def test_read_latest_refuses_a_frame_older_than_max_age(recording):
+    import time
+
+    from gpdap.errors import DriverTimeoutError
+
+    path, _ = recording
+    cam = _live_camera_fed_by(path)
+    try:
+        first = cam.read()  # anchors the device clock (recorded stamps are 33 ms apart)
+        time.sleep(0.4)  # the last frame was captured ~133 ms after it, but is handed out 400 ms later
+        with pytest.raises(DriverTimeoutError, match=r"latest D405 frame is \d+ ms old \(max 100 ms\)"):
+            cam.read_latest(max_age=0.1)
+        assert first.extra["timestamp_domain"] == "hardware_clock"
+    finally:
+        cam.disconnect()

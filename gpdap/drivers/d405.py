@@ -112,13 +112,18 @@ class D405Camera(Camera):
     def connect(self) -> None:
         if self._pipe is not None:
             return
-        rs = io.rs()
         cfg = self.config
         if cfg.playback is not None:
             pipe = io.PlaybackSource(Path(cfg.playback))
-            device, streams = pipe.device, pipe.streams
+            self._attach(pipe, pipe.device, pipe.streams, None)
         else:
-            pipe, device, streams, self._serial = io.start_live(cfg)
+            self._attach(*io.start_live(cfg))
+
+    def _attach(self, pipe, device, streams: dict, serial: str | None) -> None:
+        """Take over a started frame source (a pipeline or a playback) and its device."""
+        rs = io.rs()
+        cfg = self.config
+        self._serial = serial
         self._depth_scale = io.depth_scale(device, D405_DEFAULT_DEPTH_SCALE)
         self._align = rs.align(rs.stream.color) if cfg.align_to_color else None
         self._filters = io.make_filters(cfg)

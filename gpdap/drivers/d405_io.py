@@ -129,7 +129,7 @@ class PlaybackSource:
     ``try_wait_for_frames(ms)``, ``poll_for_frames()`` and ``stop()``.
     """
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, queue_size: int = 1):
         rs_ = rs()
         if not path.is_file():
             raise DriverInitError(f"playback file not found: {path}")
@@ -148,7 +148,7 @@ class PlaybackSource:
         if not {rs_.stream.depth, rs_.stream.color} <= set(self.streams):
             found = sorted(k.name for k in self.streams)
             raise DriverInitError(f"recording {path} has streams {found}; expected depth and color")
-        self._sync = rs_.syncer()
+        self._sync = rs_.syncer(queue_size)
         for sensor in self._sensors:
             sensor.open(sensor.get_stream_profiles())
         for sensor in self._sensors:
