@@ -57,7 +57,7 @@ class TrialConfig:
     pregrasp: float = 0.08  # [m] back along the approach
     lift: float = 0.05  # [m]
     grasp_candidates: int = 8  # best ROI grasps tried in turn at the trigger
-    approach_speed: float = 0.08  # [m/s]
+    approach_speed: float = 0.1  # [m/s] straight-line approach and lift
     success_visibility: float = 0.8
     success_distance: float = 0.10  # [m]
     log_images: bool = True
@@ -135,7 +135,7 @@ class Perception:
             above = pb[:, 2] > self.table_clearance  # the table is cropped: objects only
             pts, pb = pts[above], pb[above]
             if len(pts):
-                grasps = self.detector.detect(pts)
+                grasps = self._detect(pts, T_base_cam)
                 n_new = len(grasps)
                 if n_new:
                     self.fusion.add(grasps.transform(T_base_cam))
@@ -149,6 +149,17 @@ class Perception:
         return {"T_base_cam": T_base_cam, "roi": roi, "fused": fused, "roi_score": score, "roi_grasps": n_roi,
                 "detected": detect, "new_grasps": n_new,
                 "occupancy": {"voxel": self.voxel, "keys": self.occ_keys}}
+
+
+    def _detect(self, pts, T_base_cam):
+        """Detection on the cloud cropped above the table; the antipodal detector is told the table plane."""
+        try:
+            from gpdap.perception.antipodal import AntipodalDetector, plane_in_camera
+        except ImportError:  # pragma: no cover
+            return self.detector.detect(pts)
+        if isinstance(self.detector, AntipodalDetector):
+            return self.detector.detect(pts, support=plane_in_camera(T_base_cam))
+        return self.detector.detect(pts)
 
 
 def cloud_from_frame(frame, max_range: float) -> np.ndarray:
@@ -405,7 +416,7 @@ class _Runner:
             q, best = r.q, T
         if best is None:
             return False
-        self._move_line(best, "approach", self.cfg.approach_speed)
+        self._move_joint(q, "approach")  # joint-space: the IK chain above stays close to the straight line
         self._metrics()
         self._check_collision("approach")
         return True

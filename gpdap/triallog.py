@@ -149,7 +149,10 @@ class TrialLogWriter:
         self._mcap.flush()
 
     def _write(self, topic: str, t: float, msg: dict) -> None:
-        data = json.dumps(_clean(msg), default=_json_default, separators=(",", ":"), allow_nan=False).encode()
+        try:  # fast path; NaN/inf (not JSON) are logged as null on the slow path
+            data = json.dumps(msg, default=_json_default, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:
+            data = json.dumps(_clean(msg), default=_json_default, separators=(",", ":"), allow_nan=False).encode()
         ns = max(0, int(round(t * 1e9)))
         self._mcap.add_message(self._channels[topic], log_time=ns, publish_time=ns, data=data, sequence=self._seq)
         self._seq += 1

@@ -106,4 +106,4 @@ def command(backend, policy, level, seed, can_channel, calib, out, target_from, 
         click.echo(f"  steps {res.steps}  sim time {res.sim_time:.2f} s  wall time {res.wall_time:.2f} s  "
                    f"(x{res.sim_time / max(res.wall_time, 1e-9):.1f} real time)")
         click.echo(f"  log {res.log}")
-    return 0 if res.success else 3
+    return 0

@@ -101,7 +101,8 @@ class ColorTarget:
                  max_depth: float = 0.6):
         self.hsv_ranges = tuple(hsv_ranges)
         self.min_pixels, self.voxel, self.margin, self.max_depth = int(min_pixels), float(voxel), float(margin), float(max_depth)
-        self._voxels: dict[tuple[int, int, int], np.ndarray] = {}
+        self._keys: np.ndarray | None = None  # (M, 3) int voxel indices of the target points seen so far
+        self._pts: np.ndarray | None = None  # (M, 3) [m] base
         self.roi: TargetROI | None = None
 
     def mask(self, color: np.ndarray) -> np.ndarray:
@@ -120,9 +121,12 @@ class ColorTarget:
             z = frame.depth[v, u].astype(float)
             pc = np.c_[(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z]  # (N, 3) cam [m]
             pb = pc @ np.asarray(T_base_cam)[:3, :3].T + np.asarray(T_base_cam)[:3, 3]
-            for key, p in zip(map(tuple, np.floor(pb / self.voxel).astype(int)), pb):
-                self._voxels[key] = p
-            pts = np.array(list(self._voxels.values()))
+            keys = np.floor(pb / self.voxel).astype(np.int64)
+            self._keys = keys if self._keys is None else np.vstack([self._keys, keys])
+            self._pts = pb if self._pts is None else np.vstack([self._pts, pb])
+            _, first = np.unique(self._keys, axis=0, return_index=True)  # one point per voxel
+            self._keys, self._pts = self._keys[first], self._pts[first]
+            pts = self._pts
             lo, hi = np.percentile(pts, 2, axis=0), np.percentile(pts, 98, axis=0)
             lo[2] = 0.0  # the object rests on the table (z = 0)
             self.roi = TargetROI(tuple((lo + hi) / 2), tuple(np.maximum(hi - lo, 0.01)), 0.0, self.margin)

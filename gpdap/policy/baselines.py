@@ -42,7 +42,8 @@ def look_at(cam_pos, target, roll: float = 0.0) -> np.ndarray:
     x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
     y = np.cross(z, x)
     T = np.eye(4)
-    T[:3, :3] = np.c_[x, y, z] @ Rotation.from_rotvec([0, 0, roll]).as_matrix()
+    c, s = np.cos(roll), np.sin(roll)
+    T[:3, :3] = np.c_[x, y, z] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T[:3, 3] = cam_pos
     return T
 
@@ -145,6 +146,7 @@ class NBVConfig:
     visibility_done: float = 0.8  # ... or when the predicted ROI visibility from here is this high
     path_step: float = 0.03  # [m] the straight TCP path to a view is checked (IK + collision) this often
     tolerance: float = 0.012  # [m]
+    replan_shift: float = 0.03  # [m] new candidate views when the ROI estimate moves this far
 
 
 class NBVPolicy:
@@ -183,7 +185,7 @@ class NBVPolicy:
                         if res.success and scene_info_collision_free(self.info, res.q):
                             self.candidates.append((T_goal, cam, res.q))
                             break
-        self.roi_key = tuple(np.round(ctr, 2))
+        self.roi_key = ctr.copy()
 
     def _path_clear(self, q, T_from, T_to) -> bool:
         """The straight TCP path (position and rotation interpolated) is reachable step by step and collision-free."""
@@ -250,9 +252,8 @@ class NBVPolicy:
                 and self._feasible(info, observation.q):
             self.why += " -> grasp"
             return Action.grasp_now()
-        key = tuple(np.round(np.asarray(roi.center, float), 2))
-        if key != self.roi_key:
-            self._make_candidates(roi, observation.q)
+        if self.roi_key is None or np.linalg.norm(np.asarray(roi.center, float) - self.roi_key) > c.replan_shift:
+            self._make_candidates(roi, observation.q)  # the ROI estimate moved: new views around it
             self.goal = None
         if self.goal is not None:
             act, ep, er = delta_towards(observation.T_base_tcp, self.goal, spec.max_translation, spec.max_rotation)

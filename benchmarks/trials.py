@@ -1,0 +1,96 @@
+"""Mock trial throughput: trials per minute and the real-time factor, with where the time goes.
+
+    .venv/bin/python benchmarks/trials.py [--trials 6] [--policies static,scan,nbv] [--level medium]
+
+Prints, for full ``gpdap run-trial``-equivalent mock trials (PiperArm <-> MockPiper over the python-can
+virtual bus, MuJoCo rendering, antipodal detection, fusion, logging): trials per minute, simulated
+seconds per wall second (the real-time factor), and per-part costs measured on the same machine: one
+200 Hz streaming cycle through the driver and the mock firmware, one wrist RGB-D render, the
+ground-truth metrics of one step, one grasp detection. Note the machine's load (os.getloadavg) with the
+figures: on a shared 2-core machine they move with it.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=6, help="trials in total, spread over the policies and seeds")
+    ap.add_argument("--policies", default="static,scan,nbv")
+    ap.add_argument("--level", default="medium")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=500)
+    args = ap.parse_args()
+
+    import tempfile
+
+    from gpdap.commands.run_trial import make_config
+    from gpdap.trial import cloud_from_frame, run_trial
+    from gpdap.trial_backends import MockBackend
+
+    print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
+    out = tempfile.mkdtemp(prefix="gpdap-bench-")
+    # --- parts -------------------------------------------------------------------------------
+    cfg = make_config(policy="static", level=args.level, seed=args.seed, out=out)
+    be = MockBackend(cfg)
+    try:
+        q = np.asarray(be.arm.state.q)
+        n = 400
+        t0 = time.perf_counter()
+        be.arm.stream(np.tile(q, (n, 1)))
+        cyc = (time.perf_counter() - t0) / n
+        t0 = time.perf_counter()
+        frames = [be.camera.read() for _ in range(10)]
+        rend = (time.perf_counter() - t0) / 10
+        t0 = time.perf_counter()
+        for _ in range(5):
+            be.metrics()
+        met = (time.perf_counter() - t0) / 5
+        from gpdap.kinematics import forward_kinematics
+        from gpdap.perception.antipodal import AntipodalDetector
+
+        T = forward_kinematics(q, "flange") @ be.T_flange_cam
+        pts = cloud_from_frame(frames[0], 0.6)
+        pts = pts[(pts @ T[:3, :3].T + T[:3, 3])[:, 2] > 0.004]
+        det = AntipodalDetector()
+        t0 = time.perf_counter()
+        for _ in range(5):
+            det.detect(pts)
+        dt_det = (time.perf_counter() - t0) / 5
+    finally:
+        be.close()
+    print(f"one 200 Hz cycle (PiperArm.stream -> virtual bus -> MockPiper physics + feedback): {cyc * 1e3:.2f} ms "
+          f"wall per 5 ms simulated (x{0.005 / cyc:.2f} real time for streaming alone)")
+    print(f"wrist RGB-D render {cfg.spec.camera_width}x{cfg.spec.camera_height}: {rend * 1e3:.1f} ms; ground-truth "
+          f"metrics of a step (2 segmentation renders + contacts): {met * 1e3:.1f} ms; antipodal detection "
+          f"({len(pts)} points): {dt_det * 1e3:.0f} ms")
+    # --- whole trials --------------------------------------------------------------------------
+    pols = [p for p in args.policies.split(",") if p]
+    sim = wall = 0.0
+    rows = []
+    t_all = time.perf_counter()
+    for i in range(args.trials):
+        pol = pols[i % len(pols)]
+        cfg = make_config(policy=pol, level=args.level, seed=args.seed + i // len(pols), out=out, steps=args.steps)
+        r = run_trial(cfg)
+        sim += r.sim_time
+        wall += r.wall_time
+        rows.append((pol, cfg.seed, r.steps, r.sim_time, r.wall_time, r.reason))
+        print(f"  {pol:<7} seed {cfg.seed:<5} steps {r.steps:>3}  sim {r.sim_time:6.2f} s  wall {r.wall_time:6.2f} s  "
+              f"x{r.sim_time / r.wall_time:.2f}  {r.reason}")
+    t_all = time.perf_counter() - t_all
+    print(f"{args.trials} trials ({args.level}, step limit {args.steps}) in {t_all:.1f} s: "
+          f"{60 * args.trials / t_all:.2f} trials per minute on one process; real-time factor "
+          f"{sim / wall:.2f} (simulated / wall seconds, setup included)")
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
