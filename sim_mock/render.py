@@ -38,9 +38,17 @@ class GLView:
         self.zbuf = np.empty((height, width), dtype=np.float32)
 
     def close(self):
+        """Free the MjrContext IN ITS OWN GL context, then the context. MjrContext frees its GL
+        objects in whatever context is current, so freeing it from another World's context (as
+        garbage collection otherwise does) deletes that World's textures."""
+        try:
+            self.gl.make_current()
+            self.ctx.free()
+        except Exception:  # pragma: no cover - best effort at interpreter exit
+            pass
         try:
             self.gl.free()
-        except Exception:  # pragma: no cover - best effort at interpreter exit
+        except Exception:  # pragma: no cover
             pass
 
 
