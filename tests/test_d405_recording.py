@@ -152,3 +152,24 @@ def test_read_latest_refuses_a_frame_older_than_max_age(recording):
         assert first.extra["timestamp_domain"] == "hardware_clock"
     finally:
         cam.disconnect()
+
+
+def test_plays_back_a_ros1_bag_from_an_older_pyrealsense2():
+    """tests/data/d405_synthetic_rs2.56.bag was recorded by pyrealsense2 2.56 (see make_d405_bag.py)."""
+    from pathlib import Path
+
+    path = Path(__file__).parent / "data" / "d405_synthetic_rs2.56.bag"
+    with D405Camera(playback=path, align_to_color=False) as cam:
+        i = cam.intrinsics
+        assert (i.fx, i.fy, i.cx, i.cy, i.width, i.height) == (30.0, 31.0, 15.5, 11.5, 32, 24)
+        assert i.distortion[0] == pytest.approx(0.05)
+        assert cam.depth_scale == pytest.approx(0.0001, rel=1e-6)
+        got = _read_all(cam)
+    assert [f.extra["frame_number"] for f in got] == [1, 2, 3]
+    u = np.arange(32, dtype=np.float32)[None, :]
+    for f in got:
+        n = f.extra["frame_number"]
+        want = np.repeat(0.25 + 0.01 * n + 0.002 * u, 24, axis=0)
+        want[:3, :3] = 0.0
+        np.testing.assert_allclose(f.depth, want, atol=0.6e-4)  # quantised to 0.1 mm
+        assert (f.color[..., 0] == 40 * n).all() and (f.color[0, :, 1] == np.arange(32)).all()

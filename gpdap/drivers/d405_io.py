@@ -26,7 +26,12 @@ def rs():
 
 def record_extension() -> str:
     """The file type this pyrealsense2 writes: '.db3' from 2.59 on, '.bag' before."""
-    major, minor = (int(x) for x in rs().__version__.split(".")[:2])
+    version = getattr(rs(), "__version__", None)  # absent before 2.57
+    if version is None:
+        from importlib.metadata import version as dist_version
+
+        version = dist_version("pyrealsense2")
+    major, minor = (int(x) for x in version.split(".")[:2])
     return ".db3" if (major, minor) >= (2, 59) else ".bag"
 
 
