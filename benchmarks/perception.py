@@ -87,14 +87,16 @@ def bench_speed(reps=20):
                                  (ijk + 0.5) * 0.01)
     new = GraspGroup.from_parts(rng.uniform(0.1, 1, 10000), 0.04, Rotation.random(10000, random_state=2).as_matrix(),
                                 rng.uniform(0, 0.2, (10000, 3)))
-    times = []
+    wall, cpu = [], []
     for _ in range(reps):
         f = GraspFusion()
         f.add(base)
-        t = time.perf_counter()
+        w, c = time.perf_counter(), time.process_time()
         f.add(new)
-        times.append(time.perf_counter() - t)
-    print(f"fusion, 10k new grasps into 5k occupied voxels: median {1e3 * np.median(times):.2f} ms")
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    print(f"fusion, 10k new grasps into 5k occupied voxels: median {1e3 * np.median(wall):.2f} ms wall, "
+          f"{1e3 * np.median(cpu):.2f} ms CPU")
 
 
 # --- mock ----------------------------------------------------------------------------------------
@@ -167,9 +169,10 @@ class MockPipeline:
         print("  per stage (median, 848x480): " + ", ".join(parts))
 
 
-def execute_best(world, grasps, target, q_view, max_tries=10):
-    """The best-scoring grasp the arm reaches (IK of pre-grasp and grasp, either symmetric
-    reading), run through ``sim_mock.metrics.grasp_and_lift``. Returns (reason, rank tried)."""
+def execute_best(world, grasps, target, q_view, max_tries=20):
+    """The best-scoring grasp the arm reaches (IK of the 8 cm pre-grasp and of the grasp, either
+    symmetric reading), run through ``sim_mock.metrics.grasp_and_lift``; a grasp whose straight
+    approach IK cannot follow is skipped like an unreachable one. Returns (reason, rank)."""
     from gpdap.kinematics import solve_ik
     from sim_mock.metrics import grasp_and_lift
 
@@ -177,8 +180,8 @@ def execute_best(world, grasps, target, q_view, max_tries=10):
         R, t, d, w = grasps.rotations[i], grasps.translations[i], grasps.depths[i], grasps.widths[i]
         for Ri in (R, R @ FLIP_APPROACH):
             T = grasp_to_tcp_pose(Ri, t, d)
-            pre = solve_ik(grasp_to_tcp_pose(Ri, t, d, standoff=0.08), q_view, restarts=4)
-            if pre.success and solve_ik(T, pre.q, restarts=2).success:
+            pre = solve_ik(grasp_to_tcp_pose(Ri, t, d, standoff=0.08), q_view, restarts=8)
+            if pre.success and solve_ik(T, pre.q, restarts=4).success:
                 world.teleport_arm(pre.q)  # grasp_and_lift teleports to the pre-grasp from here
                 res = grasp_and_lift(world, T, float(w), target=target)
                 if res.reason != "ik_failed":

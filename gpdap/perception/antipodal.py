@@ -66,6 +66,8 @@ class AntipodalConfig:
     nms_translation: float = 0.02  # [m]
     nms_rotation: float = np.deg2rad(20.0)  # [rad] (below the tilt step, so tilted variants survive)
     max_grasps: int = 100
+    dedup_translation: float = 0.006  # [m] candidates in one cell of this size
+    dedup_rotation: float = np.deg2rad(12.0)  # [rad] and of this angle (approach, closing) are one
     max_collision_checks: int = 480  # at most this many candidates reach the collision filter,
     collision_batch: int = 96  # best first, in batches of this size,
     min_free: int = 48  # until this many are collision-free
@@ -262,7 +264,10 @@ class AntipodalDetector:
         if not found:
             return GraspGroup()
         # the collision filter, best candidates first, in batches until enough are free
-        g = GraspGroup(np.concatenate(found)).sort()[: cfg.max_collision_checks]
+        # near-duplicates (neighbouring seeds re-centre onto the same grasp) share their collision
+        # status: merge them first so the filter sees diverse candidates
+        g = _dedup(GraspGroup(np.concatenate(found)).sort(), cfg.dedup_translation, cfg.dedup_rotation)
+        g = g[: cfg.max_collision_checks]
         free = np.zeros(len(g), dtype=bool)
         for lo_i in range(0, len(g), cfg.collision_batch):
             b = g[lo_i:lo_i + cfg.collision_batch]
@@ -359,6 +364,20 @@ def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.
     extra = max(n_angles - 4, 0)
     cols += [a1 + np.pi * (i + 1) / (extra + 1) for i in range(extra)]
     return np.stack(cols[:max(n_angles, 1)], axis=1)
+
+
+def _dedup(g: GraspGroup, cell: float, angle: float) -> GraspGroup:
+    """The best of each group of near-identical grasps (``g`` sorted best first): same cell of the
+    centre, same direction cells of the approach and of the closing axis (sign-free)."""
+    if len(g) == 0:
+        return g
+    R = g.rotations
+    c = R[:, :, 1] * np.where(np.argmax(np.abs(R[:, :, 1]), axis=1, keepdims=True) == np.arange(3),
+                              np.sign(R[:, :, 1]), 0).sum(axis=1, keepdims=True)  # sign-free closing
+    keys = np.concatenate([np.floor(g.translations / cell), np.round(R[:, :, 0] / angle),
+                           np.round(c / angle)], axis=1).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return g[np.sort(first)]
 
 
 def _spread_seeds(P, candidates, spacing, n, rng):
