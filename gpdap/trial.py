@@ -186,17 +186,17 @@ def _about_closing(R: np.ndarray, a: float) -> np.ndarray:
     return R @ np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def choose_grasp(fused, roi, q, collision, n: int, pregrasp: float, restarts: int = 2, grasp_collision=None):
+def grasp_choices(fused, roi, q, collision, n: int, pregrasp: float, restarts: int = 2, grasp_collision=None):
     """The best fused grasps inside the ROI, in score order, and for each the variants a parallel gripper
     executes the same way: turned 180 deg about the approach, and tilted about the closing axis (the
     fingers still close on the same two faces; needed at the edge of the reach, where the detected
     approach may be out of reach). The first whose pre-grasp and grasp poses IK reaches, collision-free
     (table, layout obstacles), with the approach pointing down at least a little, wins.
-    Returns (T_grasp, T_pre, q_pre, width, score) or None."""
+    Yields (T_grasp, T_pre, q_pre, width, score), best first."""
     from gpdap.perception.grasps import grasp_to_tcp_pose
 
     if roi is None or fused is None or len(fused) == 0:
-        return None
+        return
     inside = np.flatnonzero(roi.contains(fused.translations))
     order = inside[np.argsort(-fused.scores[inside], kind="stable")][:n]
     for i in order:
@@ -215,8 +215,12 @@ def choose_grasp(fused, roi, q, collision, n: int, pregrasp: float, restarts: in
                 gc = grasp_collision if grasp_collision is not None else collision
                 if not r_g.success or (gc is not None and gc.check(r_g.q, w).colliding):
                     continue
-                return T_g, T_pre, r_pre.q, w, float(fused.scores[i])
-    return None
+                yield T_g, T_pre, r_pre.q, w, float(fused.scores[i])
+
+
+def choose_grasp(*args, **kwargs):
+    """The first of :func:`grasp_choices` (see there), or None."""
+    return next(grasp_choices(*args, **kwargs), None)
 
 
 class _Runner:
@@ -365,32 +369,63 @@ class _Runner:
             return
         self._move_joint(r.q, "move", min_duration=self.spec.action.period)
 
+    def _joint_plan(self, q_goal, checker=None):
+        """A ruckig plan from the last command to ``q_goal``; None when ``checker`` finds a sample colliding."""
+        from gpdap.kinematics.trajectory import plan_joint_trajectory
+
+        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
+        traj = plan_joint_trajectory(q0, q_goal, gate=None)
+        checker = checker or self.backend.planner_collision
+        if any(checker.check(traj.q[k]).colliding for k in range(0, len(traj.q), 5)):
+            return None
+        return traj
+
     def _grasp(self, pinfo: dict, result: TrialResult) -> None:
+        from gpdap.kinematics.trajectory import cartesian_approach
+
         cfg = self.cfg
         result.grasp_attempted = True
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
-        choice = choose_grasp(pinfo["fused"], pinfo["roi"], q, self.backend.planner_collision, cfg.grasp_candidates,
-                              cfg.pregrasp, grasp_collision=self.arm.safety.collision)
-        if choice is None:
+        plan = None
+        for T_g, T_pre, q_pre, width, score in grasp_choices(
+                pinfo["fused"], pinfo["roi"], q, self.backend.planner_collision, cfg.grasp_candidates, cfg.pregrasp,
+                grasp_collision=self.arm.safety.collision):
+            to_pre = self._joint_plan(q_pre)
+            if to_pre is None:
+                continue
+            try:  # the straight approach must be feasible before the arm moves at all
+                approach = cartesian_approach(q_pre, T_g, cfg.approach_speed, gate=None)
+            except (KinematicsError, GpdapError):
+                continue
+            plan = (T_g, width, score, to_pre, approach)
+            break
+        if plan is None:
             approached = pinfo["roi"] is not None and self._approach_only(pinfo["roi"])
             raise _TrialEnd("no_target_grasp", "no reachable, collision-free fused grasp inside the target ROI"
                             + ("; approached the ROI instead" if approached else ""))
-        T_g, T_pre, q_pre, width, score = choice
-        t = self.arm.clock.now()
-        self.log.event(t, "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
+        T_g, width, score, to_pre, approach = plan
+        self.log.event(self.arm.clock.now(), "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
                        f"{np.round(T_g[:3, 3], 3).tolist()}")
         open_w = min(GRIPPER_STROKE, width + 0.02)
-        self._move_joint(q_pre, "pregrasp")
+        self._stream(to_pre.q, "pregrasp")
+        self._q_cmd = to_pre.q[-1].copy()
         self._hold(0.1, "open", gripper=open_w)
         self._check_collision("pregrasp")
-        self._move_line(T_g, "approach", cfg.approach_speed)
+        self._stream(approach.q, "approach")
+        self._q_cmd = approach.q[-1].copy()
         self._metrics()
         self._check_collision("approach")
         self._hold(0.6, "close", gripper=0.0)
         self.backend.before_lift()
         T_up = forward_kinematics(self._q_cmd)
         T_up[2, 3] += cfg.lift
-        self._move_line(T_up, "lift", cfg.approach_speed)
+        try:
+            self._move_line(T_up, "lift", cfg.approach_speed)
+        except KinematicsError:  # no straight line up from here: lift in joint space
+            r = solve_ik(T_up, self._q_cmd, restarts=0)
+            if not r.success:
+                raise
+            self._move_joint(r.q, "lift")
         self._hold(0.3, "hold", gripper=0.0)
         self._metrics()
         self._check_collision("lift")
@@ -398,28 +433,61 @@ class _Runner:
         raise _TrialEnd("grasped", "lifted the target" if result.lifted else "grasp executed, target not held")
 
     def _approach_only(self, roi, stop: float = 0.07) -> bool:
-        """No grasp to execute: move the TCP straight towards the ROI centre (orientation kept) as far as IK and
-        the planning collision check allow, stopping ``stop`` [m] short. Returns whether it moved."""
+        """No grasp to execute: bring the TCP close to the ROI anyway (the paper's proximity criterion), to the
+        first reachable, collision-free pose of: above the ROI top looking down, tilted 30-60 deg towards the
+        robot, 3 or 5 cm above it; else as far along the straight line to the ROI centre as IK and the collision check allow
+        (``stop`` [m] short). The joint path is collision-checked before it is sent. Returns whether it moved."""
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
+        c = np.asarray(roi.center, float)
+        top = c[2] + 0.5 * float(roi.size[2])
+        radial = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
+        side = np.cross([0.0, 0.0, 1.0], radial)
+        goals = []
+        for up in (0.03, 0.05):
+            for pitch in np.deg2rad([45.0, 60.0, 30.0, 75.0]):
+                z = np.cos(pitch) * np.array([0.0, 0.0, -1.0]) + np.sin(pitch) * radial
+                T = np.eye(4)
+                T[:3, :3] = np.column_stack([np.cross(side, z), side, z])
+                T[:3, 3] = [c[0], c[1], top + up]
+                goals.append(T)
         T0 = forward_kinematics(q)
-        d = np.asarray(roi.center, float) - T0[:3, 3]
+        d = c - T0[:3, 3]
         L = float(np.linalg.norm(d))
-        if L <= stop:
-            return False
-        best = None
-        for s in np.arange(0.02, L - stop + 1e-9, 0.02):
+        qq, best = q, None
+        for s in np.arange(0.02, max(0.0, L - stop) + 1e-9, 0.02):
             T = T0.copy()
             T[:3, 3] += d / L * s
-            r = solve_ik(T, q, restarts=0)
+            r = solve_ik(T, qq, restarts=0)
             if not r.success or self.backend.planner_collision.check(r.q).colliding:
                 break
-            q, best = r.q, T
-        if best is None:
-            return False
-        self._move_joint(q, "approach")  # joint-space: the IK chain above stays close to the straight line
-        self._metrics()
-        self._check_collision("approach")
-        return True
+            qq, best = r.q, T
+        if best is not None:
+            goals.append(best)
+        for T in goals:
+            r = solve_ik(T, q, restarts=1)
+            if not r.success or self.backend.planner_collision.check(r.q).colliding:
+                continue
+            legs = [self._joint_plan(r.q)]
+            if legs[0] is None:  # over the obstacles: via a pose 10 cm higher
+                T_via = T.copy()
+                T_via[2, 3] += 0.10
+                rv = solve_ik(T_via, q, restarts=0)
+                if not rv.success:
+                    continue
+                legs = [self._joint_plan(rv.q)]
+                if legs[0] is not None:
+                    saved, self._q_cmd = self._q_cmd, legs[0].q[-1]
+                    legs.append(self._joint_plan(r.q))
+                    self._q_cmd = saved
+            if any(leg is None for leg in legs):
+                continue
+            for leg in legs:
+                self._stream(leg.q, "approach")
+                self._q_cmd = leg.q[-1].copy()
+            self._metrics()
+            self._check_collision("approach")
+            return True
+        return False
 
     def _check_collision(self, phase: str) -> None:
         if self.backend.collided():

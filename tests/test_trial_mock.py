@@ -65,3 +65,20 @@ def test_nan_or_huge_action_stops_the_trial_safely(tmp_path, action, words):
     # nothing was streamed after the bad action: the arm stayed where the last command put it
     assert np.rad2deg(np.abs(q_end - log.command_q[-1]).max()) < 1.0
     assert any(e["kind"] == "policy_error" for e in log.events)
+
+
+class _CtrlC(_Broken):
+    def act(self, obs):
+        if obs.step == 1:
+            raise KeyboardInterrupt
+        return Action(np.array([0.0, 0.0, 0.01]), np.zeros(3))
+
+
+def test_ctrl_c_stops_the_arm_and_closes_the_log(tmp_path):
+    cfg = make_config(policy="static", level="none", seed=0, steps=5, out=tmp_path, detect_every=10)
+    backend = MockBackend(cfg)
+    with pytest.raises(KeyboardInterrupt):
+        run_trial(cfg, policy=_CtrlC(None), backend=backend)
+    assert backend.mock.estop
+    log = read_log(next(tmp_path.glob("*.mcap")))
+    assert log.complete and log.outcome["reason"] == "interrupted" and len(log.steps) == 1
