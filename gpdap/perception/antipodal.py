@@ -69,8 +69,8 @@ class AntipodalConfig:
     dedup_translation: float = 0.006  # [m] candidates in one cell of this size
     dedup_rotation: float = np.deg2rad(12.0)  # [rad] and of this angle (approach, closing) are one
     max_collision_checks: int = 480  # at most this many candidates reach the collision filter,
-    collision_batch: int = 96  # best first, in batches of this size,
-    min_free: int = 48  # until this many are collision-free
+    collision_batch: int = 64  # best first, in batches of this size,
+    min_free: int = 40  # until this many are collision-free
     seed: int = 0
 
     def __post_init__(self):
