@@ -6,10 +6,12 @@ Speed (synthetic, no rendering):
 Mock pipeline (848x480 MockD405 frames): per-stage timings depth -> cloud (with voxel
 downsampling) -> detection -> fusion.
 Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
-  * isolated box: the top-scoring grasp from one wrist view, executed by the approach planner,
-    lifts the box, over random box sizes/poses;
-  * ``medium`` scenes: the top-scoring grasp on the target (grasp centre inside the target's box
-    + 1 cm) from a view where the target is >= 80 % visible.
+  * isolated box: from one wrist view, the top-scoring grasp the arm can reach (IK of the 8 cm
+    pre-grasp and the grasp, either symmetric reading; unreachable ones are skipped, as the
+    approach planner would) is executed and must lift the box; random box sizes/poses that the
+    reset module deems reachable. Also printed: how often the very first grasp was that one;
+  * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm) from a
+    view where the target is >= 80 % visible.
 
 Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--speed-only]``.
 Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is
