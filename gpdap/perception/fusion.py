@@ -269,8 +269,11 @@ class ROI:
         return np.all(np.abs(local) <= np.asarray(self.size) / 2 + 1e-12, axis=1)
 
 
-def roi_score(fused: GraspFusion | GraspGroup, roi: ROI) -> float:
+def roi_score(fused: GraspFusion | GraspGroup, roi) -> float:
     """Eq. 5: score inside the ROI over the score of all fused grasps, in [0, 1].
+
+    ``roi``: an :class:`ROI` or anything with ``contains(points (N, 3)) -> (N,) bool`` in the base
+    frame (e.g. ``gpdap.perception.target.TargetROI``).
 
     S_total is read as the sum over *all* fused grasps (inside and outside the ROI), which is what
     makes eq. 5 a ratio. With a :class:`GraspFusion` the weights are the voxels' accumulated scores
