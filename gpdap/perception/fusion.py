@@ -145,7 +145,11 @@ class GraspFusion:
         n = g.shape[0]
         if n == 0:
             return
-        g = g[np.argsort(-g[:, 0], kind="stable")]  # descending score, ties in input order
+        order = np.argsort(-g[:, 0])  # descending score, ties in input order:
+        ss = g[order, 0]
+        if np.any(ss[1:] == ss[:-1]):  # quicksort is only trusted without ties
+            order = np.argsort(-g[:, 0], kind="stable")
+        g = g[order]
         s, t, whd = g[:, 0], g[:, 13:16], g[:, 1:4]
         q = matrix_to_quat(g[:, 4:13])
         keys = voxel_keys(t, self.voxel_size)
