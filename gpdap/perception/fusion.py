@@ -35,12 +35,28 @@ _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 
 # --- quaternions (w, x, y, z) ----------------------------------------------------------------------
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (w, x, y, z), Shepperd's method."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.ascontiguousarray(
-        np.asarray(R, dtype=np.float64).reshape(-1, 9).T)
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (w, x, y, z).
+
+    The trace formula where |w| >= 0.25 (well conditioned), Shepperd's largest-component
+    choice for the rest."""
+    m = np.asarray(R, dtype=np.float64).reshape(-1, 9)
+    tr = m[:, 0] + m[:, 4] + m[:, 8]
+    q = np.empty((m.shape[0], 4))
+    q[:, 0] = 1.0 + tr
+    q[:, 1] = m[:, 7] - m[:, 5]
+    q[:, 2] = m[:, 2] - m[:, 6]
+    q[:, 3] = m[:, 3] - m[:, 1]  # = 4w (w, x, y, z)
+    hard = np.flatnonzero(1.0 + tr < 0.25)
+    if hard.size:
+        q[hard] = _shepperd(m[hard])
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _shepperd(m: np.ndarray) -> np.ndarray:
+    """(N, 9) row-major rotations -> (N, 4) unnormalised quaternions, largest component first."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.ascontiguousarray(m.T)
     n = m00.shape[0]
-    # the four candidate solutions, each scaled by 4 * (its largest component)
-    cand = np.empty((4, 4, n))
+    cand = np.empty((4, 4, n))  # the four solutions, each scaled by 4 * (its largest component)
     a, b, c, d = m21 - m12, m02 - m20, m10 - m01, m01 + m10
     e, f = m02 + m20, m12 + m21
     cand[0] = 1.0 + m00 + m11 + m22, a, b, c
@@ -49,8 +65,7 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     cand[3] = c, e, f, 1.0 - m00 - m11 + m22
     big = np.maximum(np.maximum(m00, m11), m22)
     case = np.where(m00 + m11 + m22 >= big, 0, np.where(m00 == big, 1, np.where(m11 == big, 2, 3)))
-    q = cand[case, :, np.arange(n)]  # (N, 4)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    return cand[case, :, np.arange(n)]
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
