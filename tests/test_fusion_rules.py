@@ -6,7 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from gpdap.errors import ConfigError
-from gpdap.perception.fusion import ROI, GraspFusion, flip_about_approach, matrix_to_quat, quat_to_matrix, roi_score, slerp
+from gpdap.perception.fusion import (ROI, GraspFusion, flip_about_approach, matrix_to_quat, quat_to_matrix, roi_score,
+                                    slerp)
 from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup
 
 

@@ -333,7 +333,8 @@ class AntipodalDetector:
             fy = (width / 2 + cfg.finger_thickness)[:, None] * unit[None, :, 0]
             fz = np.broadcast_to(cfg.finger_height / 2 * unit[None, :, 1], (C, 4))
             py, pz = np.broadcast_to(pc / 2 * unit[:, 0], (C, 4)), np.broadcast_to(ph / 2 * unit[:, 1], (C, 4))
-            lx = np.concatenate([np.repeat(root, 4, 1), np.repeat(d, 4, 1), np.repeat(back, 4, 1), np.repeat(root, 4, 1)], 1)
+            lx = np.concatenate([np.repeat(root, 4, 1), np.repeat(d, 4, 1),  # finger corners, then palm
+                                 np.repeat(back, 4, 1), np.repeat(root, 4, 1)], 1)
             ly = np.concatenate([fy, fy, py, py], 1)
             lz = np.concatenate([fz, fz, pz, pz], 1)
             corners = t[:, None, :] + np.einsum("cij,ckj->cki", R, np.stack([lx, ly, lz], axis=2))  # (C, 16, 3)
