@@ -434,22 +434,26 @@ class _Runner:
 
     def _approach_only(self, roi, stop: float = 0.07) -> bool:
         """No grasp to execute: bring the TCP close to the ROI anyway (the paper's proximity criterion), to the
-        first reachable, collision-free pose of: above the ROI top looking down, tilted 30-60 deg towards the
-        robot, 3 or 5 cm above it; else as far along the straight line to the ROI centre as IK and the collision check allow
+        first reachable, collision-free pose of: 3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg
+        towards the robot or to either side (past a tall obstacle in front); else as far along the straight line to the ROI centre as IK and the collision check allow
         (``stop`` [m] short). The joint path is collision-checked before it is sent. Returns whether it moved."""
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
         c = np.asarray(roi.center, float)
         top = c[2] + 0.5 * float(roi.size[2])
         radial = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
-        side = np.cross([0.0, 0.0, 1.0], radial)
+        side = np.cross([0.0, 0.0, 1.0], radial)  # (3,) horizontal, perpendicular to the radial
         goals = []
-        for up in (0.03, 0.05):
-            for pitch in np.deg2rad([45.0, 60.0, 30.0, 75.0]):
-                z = np.cos(pitch) * np.array([0.0, 0.0, -1.0]) + np.sin(pitch) * radial
-                T = np.eye(4)
-                T[:3, :3] = np.column_stack([np.cross(side, z), side, z])
-                T[:3, 3] = [c[0], c[1], top + up]
-                goals.append(T)
+        r2 = np.sqrt(0.5)
+        for up in (0.03, 0.05, 0.07):
+            for tilt_dir in (radial, r2 * (radial + side), r2 * (radial - side), side, -side):
+                for pitch in np.deg2rad([45.0, 60.0, 30.0, 75.0]):
+                    z = np.cos(pitch) * np.array([0.0, 0.0, -1.0]) + np.sin(pitch) * tilt_dir
+                    y = np.cross(z, tilt_dir)
+                    y /= np.linalg.norm(y)
+                    T = np.eye(4)
+                    T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+                    T[:3, 3] = [c[0], c[1], top + up]
+                    goals.append(T)
         T0 = forward_kinematics(q)
         d = c - T0[:3, 3]
         L = float(np.linalg.norm(d))
