@@ -39,6 +39,7 @@ from gpdap.kinematics import READY_Q, forward_kinematics, solve_ik
 from gpdap.kinematics.model import GRIPPER_STROKE, link_shapes, Capsule
 from gpdap.kinematics.fk import link_poses
 from sim_mock.camera import d405_intrinsics
+from sim_mock.graspability import TargetGrasps
 from sim_mock.scene_spec import SceneBox, SceneSpec, box_overlap
 from sim_mock.world import DEFAULT_T_FLANGE_CAM
 
@@ -65,7 +66,10 @@ class ResetConfig:
     backoff: float = 0.03  # the target is placed 0..backoff inside its farthest reachable point
     corridor_half_width: float = 0.10  # lateral spread of rule 3 about the camera-target line
     initial_q: tuple[float, ...] = tuple(float(v) for v in READY_Q)
-    max_tries: int = 200
+    max_tries: int = 400  # per box; graspability rejects many view-cone and corridor candidates
+    require_graspable: bool = True  # keep >= 1 feasible grasp of the target (sim_mock.graspability)
+    target_min_grasps: int = 3  # feasible face grasps the target needs before any obstacle
+    graspable_step: float = 0.01  # [m] the target moves inward along its bearing until it has them
 
     def __post_init__(self):
         if self.target_side[1] >= GRIPPER_STROKE:
@@ -76,6 +80,8 @@ class ResetConfig:
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ConfigError(f"{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
+        if self.target_min_grasps < 1 or not 0 < self.graspable_step <= 0.05:
+            raise ConfigError("target_min_grasps must be >= 1 and graspable_step in (0, 0.05] m")
 
 
 DEFAULT_CONFIG = ResetConfig()
@@ -146,7 +152,7 @@ def _hits_robot(box: SceneBox, arm: tuple[np.ndarray, np.ndarray], cfg: ResetCon
 
 
 def _free(box: SceneBox, placed: list[SceneBox], arm, cfg: ResetConfig) -> bool:
-    return not _hits_robot(box, arm, cfg) and not any(box_overlap(box, o, cfg.gap) for o in placed)
+    return not any(box_overlap(box, o, cfg.gap) for o in placed) and not _hits_robot(box, arm, cfg)
 
 
 def _size(rng, side, height) -> tuple[float, float, float]:
@@ -187,7 +193,15 @@ def _place_target_farthest(rng, size, cfg: ResetConfig) -> SceneBox:
         r_b = max(r_lo, r - float(rng.uniform(0.0, cfg.backoff)))
         if r_b != r and ok(r_b):
             r = r_b
-        return SceneBox("target", (r * u[0], r * u[1], 0.5 * size[2]), size, yaw, TARGET_RGBA)
+        box = SceneBox("target", (r * u[0], r * u[1], 0.5 * size[2]), size, yaw, TARGET_RGBA)
+        if not cfg.require_graspable:
+            return box, None
+        while r >= r_lo - 1e-9:  # inward (no random draws) until the target has enough grasps
+            grasps = TargetGrasps(box)
+            if len(grasps) >= cfg.target_min_grasps:
+                return box, grasps
+            r -= cfg.graspable_step
+            box = SceneBox("target", (r * u[0], r * u[1], 0.5 * size[2]), size, yaw, TARGET_RGBA)
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")
 
 
@@ -197,7 +211,12 @@ def _place_target_random(rng, size, cfg: ResetConfig) -> SceneBox:
         c = (float(rng.uniform(cx - a, cx + a)), float(rng.uniform(cy - a, cy + a)), 0.5 * size[2])
         yaw = float(rng.uniform(-np.pi / 2, np.pi / 2))
         if is_reachable(c, size, yaw, cfg.initial_q):
-            return SceneBox("target", c, size, yaw, TARGET_RGBA)
+            box = SceneBox("target", c, size, yaw, TARGET_RGBA)
+            if not cfg.require_graspable:
+                return box, None
+            grasps = TargetGrasps(box)
+            if len(grasps) >= cfg.target_min_grasps:
+                return box, grasps
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")
 
 
@@ -264,7 +283,7 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
     arm = _arm_points(q0)
 
     tsize = _size(rng, cfg.target_side, cfg.target_height)
-    target = (_place_target_farthest if placement == "reset" else _place_target_random)(rng, tsize, cfg)
+    target, grasps = (_place_target_farthest if placement == "reset" else _place_target_random)(rng, tsize, cfg)
     sizes = sorted((_size(rng, cfg.obstacle_side, cfg.obstacle_height) for _ in range(LEVELS[level])),
                    key=lambda s: -s[0] * s[1] * s[2])  # largest first
     (cx, cy), a = cfg.region_center, cfg.region_half
@@ -283,9 +302,15 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
                 cand = _corridor_candidate(rng, cam, target, size, name, rgba, cfg)
             else:
                 cand = _uniform_candidate(rng, cfg.obstacle_area, size, name, rgba)
-            if cand is not None and _free(cand, placed, arm, cfg):
-                box = cand
-                break
+            if cand is None or not _free(cand, placed, arm, cfg):
+                continue
+            if grasps is not None:  # rejected like an overlap if it blocks the target's last grasp
+                keep = grasps.free_of(cand)
+                if not keep.any():
+                    continue
+                grasps = grasps.subset(keep)
+            box = cand
+            break
         if box is None:
             raise ConfigError(f"could not place {name} without overlaps after {cfg.max_tries} tries (seed {seed})")
         placed.append(box)

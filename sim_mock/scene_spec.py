@@ -14,6 +14,7 @@ Boxes rest on the table (z = 0 of base); ``center`` is the box centre, so center
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,16 +63,30 @@ class SceneBox:
             raise ConfigError(f"a scene box needs name, center [x,y,z], size [sx,sy,sz], yaw: {e}") from e
 
 
+def _corners(b: SceneBox) -> list[tuple[float, float]]:
+    c, s = math.cos(b.yaw), math.sin(b.yaw)
+    hx, hy = 0.5 * b.size[0], 0.5 * b.size[1]
+    x, y = b.center[0], b.center[1]
+    return [(x + lx * c - ly * s, y + lx * s + ly * c) for lx, ly in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+
+
 def box_overlap(a: SceneBox, b: SceneBox, gap: float = 0.0) -> bool:
     """True when the footprints of a and b are closer than ``gap`` [m] (separating-axis test;
-    conservative: separated boxes may be reported overlapping near their corners, never the reverse)."""
-    pa, pb = a.footprint(), b.footprint()
+    conservative: separated boxes may be reported overlapping near their corners, never the reverse).
+    Plain floats: this runs for every candidate box of the reset module."""
+    ra, rb = 0.5 * math.hypot(a.size[0], a.size[1]), 0.5 * math.hypot(b.size[0], b.size[1])
+    dx, dy = a.center[0] - b.center[0], a.center[1] - b.center[1]
+    if math.hypot(dx, dy) >= math.sqrt(2.0) * (ra + rb + gap) + 1e-9:
+        return False  # one of a's two edge normals sees the centres >= |d| / sqrt 2 apart: SAT agrees
+    pa, pb = _corners(a), _corners(b)
     for poly in (pa, pb):
         for k in range(2):
-            e = poly[k + 1] - poly[k]
-            n = np.array([-e[1], e[0]]) / np.linalg.norm(e)
-            ia, ib = pa @ n, pb @ n
-            if ia.min() - ib.max() >= gap or ib.min() - ia.max() >= gap:
+            ex, ey = poly[k + 1][0] - poly[k][0], poly[k + 1][1] - poly[k][1]
+            L = math.hypot(ex, ey)
+            nx, ny = -ey / L, ex / L
+            ia = [px * nx + py * ny for px, py in pa]
+            ib = [px * nx + py * ny for px, py in pb]
+            if min(ia) - max(ib) >= gap or min(ib) - max(ia) >= gap:
                 return False
     return True
 

@@ -60,7 +60,8 @@ def test_target_is_farthest_in_region():
 
 
 def test_first_obstacle_cuts_the_line_of_sight():
-    """Rule 2: the camera-to-target ray passes through the first obstacle's footprint below its top."""
+    """Rule 2: the camera-to-target ray passes through the first obstacle's footprint below its top
+    (in most scenes: where no view-cone position leaves the target a grasp, rule 3 takes over)."""
     hits = 0
     for seed in range(10):
         s = generate_scene("simple", seed)
@@ -77,7 +78,7 @@ def test_first_obstacle_cuts_the_line_of_sight():
                 hits += 1
                 break
         assert fp.shape == (4, 2)
-    assert hits >= 8
+    assert hits >= 6
 
 
 def test_json_round_trip_and_errors():
@@ -103,7 +104,9 @@ def test_occlusion_rate_reset_above_random():
     for level in ("simple", "medium", "hard"):
         occ = {p: np.mean([probe(generate_scene(level, s, p)).fraction < 0.8 for s in range(n)])
                for p in ("reset", "random")}
-        assert occ["reset"] >= 0.6 and occ["reset"] > occ["random"] + 0.3, (level, occ)
+        # lower than without require_graspable (1.0 / 0.94 / 1.0 at n = 16): an obstacle that hides the
+        # target from the arm's camera often also blocks the arm's only (tilted) grasps of it
+        assert occ["reset"] >= 0.45 and occ["reset"] > occ["random"] + 0.2, (level, occ)
     # with no obstacles the target is in full view either way
     assert all(probe(generate_scene("none", s, p)).fraction > 0.95 for s in range(3) for p in ("reset", "random"))
     probe.close()

@@ -1,0 +1,94 @@
+"""Reset-module targets stay graspable: sim_mock.graspability against a brute-force reference."""
+import json
+
+import numpy as np
+import pytest
+
+from gpdap.errors import ConfigError
+from gpdap.kinematics import READY_Q, solve_ik
+from gpdap.kinematics.collision import CollisionChecker, Obstacle
+from gpdap.perception.grasps import grasp_to_tcp_pose
+from sim_mock.graspability import TargetGrasps, face_grasps, feasible_grasps, oracle_feasible
+from sim_mock.reset import ResetConfig, generate_scene
+from sim_mock.scene_spec import SceneBox
+
+
+def _brute_force_feasible(spec) -> bool:
+    """Independent reference: IK with random restarts, one checker holding every obstacle."""
+    checker = CollisionChecker(obstacles=[Obstacle.from_box(o.center, o.size, o.yaw, o.name) for o in spec.obstacles])
+    t = spec.target
+    for T, T_pre, w in face_grasps(t.center, t.size, t.yaw):
+        pre = solve_ik(T_pre, READY_Q, restarts=1)
+        if not pre.success or checker.check(pre.q, w).colliding:
+            continue
+        g = solve_ik(T, pre.q, restarts=1)
+        if g.success and not checker.check(g.q, w).colliding:
+            return True
+    return False
+
+
+def test_face_grasp_poses_are_the_grasp_convention():
+    c, size, yaw = (0.5, 0.1, 0.03), (0.04, 0.03, 0.06), 0.4
+    got = face_grasps(c, size, yaw)
+    assert len(got) == 2 * 2 * 15
+    T, T_pre, w = got[7]  # closing +x of the box, tilt 0: straight down
+    R = np.column_stack([T[:3, 2], T[:3, 1], np.cross(T[:3, 2], T[:3, 1])])  # approach, closing, height
+    assert np.allclose(T, grasp_to_tcp_pose(R, (0.5, 0.1, 0.06), 0.02))
+    assert np.allclose(T_pre, grasp_to_tcp_pose(R, (0.5, 0.1, 0.06), 0.02, standoff=0.08))
+    assert np.allclose(T[:3, 2], [0, 0, -1]) and np.allclose(T[:3, 1], [np.cos(yaw), np.sin(yaw), 0])
+    assert w == pytest.approx(0.07) and got[37][2] == pytest.approx(0.03 + 0.036)  # side + 36 mm, <= stroke
+    assert len(face_grasps(c, (0.06, 0.03, 0.06), yaw)) == 30  # 60 + 16 mm > stroke: one axis only
+
+
+def test_incremental_collision_matches_the_checker():
+    """free_of (sphere bound + coal) equals a CollisionChecker holding that box, grasp by grasp."""
+    target = SceneBox("t", (0.55, 0.02, 0.03), (0.04, 0.035, 0.06), 0.3)
+    g = TargetGrasps(target)
+    assert len(g) >= 5
+    rng = np.random.default_rng(0)
+    blocked = cleared = 0
+    for _ in range(25):
+        size = (*rng.uniform(0.04, 0.09, 2), rng.uniform(0.06, 0.16))
+        xy = np.asarray(target.center[:2]) + rng.uniform(-0.15, 0.15, 2)
+        box = SceneBox("o", (*xy, size[2] / 2), size, rng.uniform(-np.pi, np.pi))
+        ch = CollisionChecker(obstacles=[Obstacle.from_box(box.center, box.size, box.yaw)])
+        ref = np.array([not ch.check(qp, w).colliding and not ch.check(qg, w).colliding
+                        for qp, qg, w in zip(g.q_pregrasp, g.q_grasp, g.widths)])
+        assert np.array_equal(g.free_of(box), ref)
+        blocked += int((~ref).sum())
+        cleared += int(ref.sum())
+    assert blocked > 0 and cleared > 0  # both outcomes exercised
+    assert len(g.without(box)) == int(ref.sum())
+
+
+def test_every_scene_has_a_feasible_grasp():
+    for placement in ("reset", "random"):
+        for level in ("simple", "medium", "hard"):
+            for seed in range(4):
+                spec = generate_scene(level, seed, placement)
+                assert oracle_feasible(spec), (level, seed, placement)
+                assert _brute_force_feasible(spec), (level, seed, placement)
+
+
+def test_medium_benchmark_scenes_were_ungraspable_without_the_option():
+    """The perception benchmark's medium scenes: graspable now; most were not before."""
+    off = ResetConfig(require_graspable=False)
+    before = [oracle_feasible(generate_scene("medium", 1000 + i, config=off)) for i in range(6)]
+    now = [oracle_feasible(generate_scene("medium", 1000 + i)) for i in range(6)]
+    assert all(now) and sum(before) <= 3, (before, now)
+
+
+def test_target_has_margin_before_obstacles_and_determinism():
+    cfg = ResetConfig()
+    for placement in ("reset", "random"):
+        a = generate_scene("hard", 5, placement)
+        assert json.dumps(a.to_dict()) == json.dumps(generate_scene("hard", 5, placement).to_dict())
+        assert len(TargetGrasps(a.target)) >= cfg.target_min_grasps
+        assert len(feasible_grasps(a.target, a.obstacles)) >= 1
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError, match="target_min_grasps"):
+        ResetConfig(target_min_grasps=0)
+    with pytest.raises(ConfigError, match="graspable_step"):
+        ResetConfig(graspable_step=0.0)
