@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from gpdap.perception.antipodal import AntipodalDetector  # noqa: E402
 from gpdap.perception.fusion import GraspFusion  # noqa: E402
 from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup, grasp_to_tcp_pose  # noqa: E402
+from sim_mock.graspability import oracle_feasible  # noqa: E402
 
 
 def _median_ms(fn, n):
@@ -317,35 +318,3 @@ def main():
 if __name__ == "__main__":
     main()
 
-
-def oracle_feasible(spec, tilts_deg=range(-70, 71, 10)):
-    """Reference for the scene figure, from ground truth: does ANY antipodal face grasp of the
-    target (closing along a face normal, approach turned about it, fingertips 2 cm below the top)
-    have IK for its 8 cm pre-grasp and grasp, and a collision-free arm at both (coal checker with
-    the obstacles and the table)?"""
-    from gpdap.kinematics import READY_Q, solve_ik
-    from gpdap.kinematics.collision import CollisionChecker, Obstacle
-
-    tb = spec.target
-    checker = CollisionChecker(obstacles=[Obstacle.from_box(o.center, o.size, o.yaw, o.name) for o in spec.obstacles])
-    top = np.array([tb.center[0], tb.center[1], tb.center[2] + tb.size[2] / 2])
-    for k in range(2):
-        width = tb.size[k] + 0.016
-        if width > 0.07:
-            continue
-        ang = tb.yaw + k * np.pi / 2
-        c = np.array([np.cos(ang), np.sin(ang), 0.0])
-        for sign in (1.0, -1.0):
-            cs = sign * c
-            for phi in np.deg2rad(list(tilts_deg)):
-                a0 = np.array([0.0, 0.0, -1.0])
-                h0 = np.cross(a0, cs)
-                a = np.cos(phi) * a0 + np.sin(phi) * h0
-                R = np.stack([a, cs, np.cross(a, cs)], axis=1)
-                pre = solve_ik(grasp_to_tcp_pose(R, top, 0.02, standoff=0.08), READY_Q, restarts=4)
-                if not pre.success or checker.check(pre.q, min(0.07, width + 0.02)).colliding:
-                    continue
-                g = solve_ik(grasp_to_tcp_pose(R, top, 0.02), pre.q, restarts=2)
-                if g.success and not checker.check(g.q, min(0.07, width + 0.02)).colliding:
-                    return True
-    return False

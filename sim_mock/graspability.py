@@ -14,9 +14,14 @@ centre of the top face (:func:`gpdap.perception.grasps.grasp_to_tcp_pose`, depth
 
 Only the straight-line end points are checked (not the path); the target box itself is not an
 obstacle. The IK and the self/table part depend only on the target, so :class:`TargetGrasps`
-solves them once; :meth:`TargetGrasps.without` then re-checks only the new obstacle: a
-conservative sphere bound of the arm (vectorised over every configuration) clears the far ones
-and the rest go through a ``CollisionChecker`` holding just that obstacle.
+solves them once (~10-20 ms per target); :meth:`TargetGrasps.free_of` then re-checks only the
+new obstacle: a conservative sphere bound of the arm (vectorised over every configuration)
+clears the shapes that are far from it, and each remaining (configuration, shape) pair gets
+coal's signed distance to the box on the checker's own shapes (~3 us each), so the answer equals
+a ``CollisionChecker`` holding that obstacle (tests/test_reset_graspable.py checks it).
+
+:func:`oracle_feasible` (any feasible grasp in a scene) is the reference that
+``benchmarks/perception.py`` prints next to its scene figure; ``sim_mock.reset`` keeps it true.
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ import coal
 import numpy as np
 
 from gpdap.kinematics import READY_Q, solve_ik
-from gpdap.kinematics.collision import CollisionChecker, Obstacle, _box, _capsule  # the checker's own shapes
+from gpdap.kinematics.collision import CollisionChecker, _box, _capsule  # the checker's own shapes
 from gpdap.kinematics.fk import link_poses
 from gpdap.kinematics.ik import analytic_candidates
 from gpdap.kinematics.model import GRIPPER_STROKE, Capsule, default_model, finger_boxes, link_shapes
@@ -133,10 +138,6 @@ def _arm_shapes(q, width: float) -> tuple[np.ndarray, np.ndarray]:
     P = poses[np.asarray(links)[owner]]  # (P, 4, 4)
     w = np.einsum("pij,pj->pi", P[:, :3, :3], local) + P[:, :3, 3]
     return T, np.column_stack([w, sph[:, 3]])
-
-
-def _obstacle(box) -> Obstacle:
-    return Obstacle.from_box(box.center, box.size, box.yaw, getattr(box, "name", "box"))
 
 
 class TargetGrasps:

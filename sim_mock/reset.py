@@ -24,6 +24,23 @@ Placement ``"random"`` is the ablation's plain random placement: the target anyw
 in the square region, obstacles uniformly in the same region (in ``obstacle_area`` after 3/4 of
 the attempts); only overlaps are refused (so the physics stays sane), occlusion is not considered.
 
+Graspable targets (``ResetConfig.require_graspable``, default on; the paper's target "remained
+within the robotic arm's workspace and avoided collisions with obstacles": the obstacles hide the
+target from the initial VIEW, they do not make it ungraspable). With it, for both placements:
+
+* before any obstacle the target needs ``target_min_grasps`` (3) feasible face grasps
+  (:mod:`sim_mock.graspability`: IK of the 8 cm pre-grasp and the grasp, arm free of self and
+  table collision); rule 1 then moves it inward along its bearing in ``graspable_step`` (1 cm)
+  steps until it has them (no random draws, so scenes that had them are unchanged), ``"random"``
+  draws another position;
+* an obstacle candidate that leaves the target no feasible grasp is rejected like an overlapping
+  one (the view-cone/corridor/area order of the attempts stays), so every scene has at least one.
+
+The same rule for ``"random"`` keeps the ablation fair: both placements make only graspable scenes.
+Cost: a tall view-cone obstacle right in front of a target at the edge of reach usually blocks the
+arm's only (steeply tilted) grasps of it, so fewer scenes are occluded than without the option
+(``benchmarks/scene.py`` prints the rates).
+
 Levels: none / simple / medium / hard = 0 / 2 / 3 / 5 obstacles. The initial view is the fixed
 configuration ``READY_Q``; the camera mount is the mock's ``DEFAULT_T_FLANGE_CAM`` unless
 ``generate_scene(..., T_flange_cam=)`` gives another.
@@ -160,7 +177,7 @@ def _size(rng, side, height) -> tuple[float, float, float]:
 
 
 # --- the rules -----------------------------------------------------------------------------------
-def _place_target_farthest(rng, size, cfg: ResetConfig) -> SceneBox:
+def _place_target_farthest(rng, size, cfg: ResetConfig) -> tuple[SceneBox, TargetGrasps | None]:
     (cx, cy), a = cfg.region_center, cfg.region_half
     x0, x1, y0, y1 = cx - a, cx + a, cy - a, cy + a
     for _ in range(cfg.max_tries):
@@ -197,7 +214,7 @@ def _place_target_farthest(rng, size, cfg: ResetConfig) -> SceneBox:
         if not cfg.require_graspable:
             return box, None
         while r >= r_lo - 1e-9:  # inward (no random draws) until the target has enough grasps
-            grasps = TargetGrasps(box)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
             r -= cfg.graspable_step
@@ -205,7 +222,7 @@ def _place_target_farthest(rng, size, cfg: ResetConfig) -> SceneBox:
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")
 
 
-def _place_target_random(rng, size, cfg: ResetConfig) -> SceneBox:
+def _place_target_random(rng, size, cfg: ResetConfig) -> tuple[SceneBox, TargetGrasps | None]:
     (cx, cy), a = cfg.region_center, cfg.region_half
     for _ in range(cfg.max_tries):
         c = (float(rng.uniform(cx - a, cx + a)), float(rng.uniform(cy - a, cy + a)), 0.5 * size[2])
@@ -214,7 +231,7 @@ def _place_target_random(rng, size, cfg: ResetConfig) -> SceneBox:
             box = SceneBox("target", c, size, yaw, TARGET_RGBA)
             if not cfg.require_graspable:
                 return box, None
-            grasps = TargetGrasps(box)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")
@@ -312,7 +329,8 @@ def generate_scene(level: str, seed: int, placement: str = "reset", config: Rese
             box = cand
             break
         if box is None:
-            raise ConfigError(f"could not place {name} without overlaps after {cfg.max_tries} tries (seed {seed})")
+            why = " or blocking every grasp of the target" if grasps is not None else ""
+            raise ConfigError(f"could not place {name} without overlaps{why} after {cfg.max_tries} tries (seed {seed})")
         placed.append(box)
     return SceneSpec(level=level, seed=seed, placement=placement, target=target, obstacles=tuple(placed[1:]),
                      initial_q=tuple(float(v) for v in q0), T_base_cam=T_base_cam,
