@@ -437,9 +437,15 @@ class _Runner:
         first reachable, collision-free pose of: 3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg
         towards the robot or to either side (past a tall obstacle in front); else as far along the straight line to the ROI centre as IK and the collision check allow
         (``stop`` [m] short). The joint path is collision-checked before it is sent. Returns whether it moved."""
+        from gpdap.trial_backends import planning_checker
+
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
         c = np.asarray(roi.center, float)
         top = c[2] + 0.5 * float(roi.size[2])
+        # this is not a grasp: the target itself must not be touched either
+        roi_box = {"name": "target_roi", "center": list(c), "size": list(map(float, roi.size)), "yaw": float(roi.yaw)}
+        checker = planning_checker({"obstacles": [*self.backend.scene.get("obstacles", ()), roi_box]},
+                                   T_flange_cam=self.backend.T_flange_cam)
         radial = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
         side = np.cross([0.0, 0.0, 1.0], radial)  # (3,) horizontal, perpendicular to the radial
         goals = []
@@ -462,26 +468,26 @@ class _Runner:
             T = T0.copy()
             T[:3, 3] += d / L * s
             r = solve_ik(T, qq, restarts=0)
-            if not r.success or self.backend.planner_collision.check(r.q).colliding:
+            if not r.success or checker.check(r.q).colliding:
                 break
             qq, best = r.q, T
         if best is not None:
             goals.append(best)
         for T in goals:
             r = solve_ik(T, q, restarts=1)
-            if not r.success or self.backend.planner_collision.check(r.q).colliding:
+            if not r.success or checker.check(r.q).colliding:
                 continue
-            legs = [self._joint_plan(r.q)]
+            legs = [self._joint_plan(r.q, checker)]
             if legs[0] is None:  # over the obstacles: via a pose 10 cm higher
                 T_via = T.copy()
                 T_via[2, 3] += 0.10
                 rv = solve_ik(T_via, q, restarts=0)
                 if not rv.success:
                     continue
-                legs = [self._joint_plan(rv.q)]
+                legs = [self._joint_plan(rv.q, checker)]
                 if legs[0] is not None:
                     saved, self._q_cmd = self._q_cmd, legs[0].q[-1]
-                    legs.append(self._joint_plan(r.q))
+                    legs.append(self._joint_plan(r.q, checker))
                     self._q_cmd = saved
             if any(leg is None for leg in legs):
                 continue
@@ -496,7 +502,8 @@ class _Runner:
     def _check_collision(self, phase: str) -> None:
         if self.backend.collided():
             self.collision = True
-            raise _TrialEnd("collision", f"collision during {phase}")
+            pairs = self.backend.metrics().get("collision_pairs", [])
+            raise _TrialEnd("collision", f"collision during {phase}: {pairs}")
 
 
 class _TrialEnd(Exception):

@@ -32,14 +32,63 @@ def layout_obstacles(scene: dict):
             for i, o in enumerate(scene.get("obstacles", ()))]
 
 
-def planning_checker(scene: dict, inflate: float = 0.015):
+D405_HOUSING = (0.042, 0.042, 0.023)  # [m] the wrist camera's body (x, y in the image plane; z behind the glass)
+
+
+class _Hit:
+    def __init__(self, pair):
+        self.colliding, self.pair, self.min_distance = True, pair, 0.0
+
+
+class CameraAwareChecker:
+    """The arm checker plus the wrist camera's housing (the kinematic model has no camera link): the
+    housing's corners and centre must stay outside every (grown) obstacle box and above the table."""
+
+    def __init__(self, checker, boxes, T_flange_cam, inflate: float):
+        from gpdap.kinematics import forward_kinematics
+
+        self._fk, self.checker = forward_kinematics, checker
+        self.obstacles = checker.obstacles
+        hx, hy, hz = 0.5 * D405_HOUSING[0], 0.5 * D405_HOUSING[1], D405_HOUSING[2]
+        corners = np.array([[x, y, z] for x in (-hx, hx) for y in (-hy, hy) for z in (-hz, 0.0)] + [[0, 0, -hz / 2]])
+        T = np.asarray(T_flange_cam, float)
+        self._pts_flange = corners @ T[:3, :3].T + T[:3, 3]  # (9, 3) housing points in the flange frame
+        self._boxes = []
+        for b in boxes:
+            c, yaw = np.asarray(b["center"], float), float(b.get("yaw", 0.0))
+            R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+            self._boxes.append((b.get("name", "box"), c, R, 0.5 * np.asarray(b["size"], float) + inflate))
+
+    def check(self, q, gripper_width=None):
+        res = self.checker.check(q) if gripper_width is None else self.checker.check(q, gripper_width)
+        if res.colliding:
+            return res
+        T = self._fk(q, "flange")
+        p = self._pts_flange @ T[:3, :3].T + T[:3, 3]  # (9, 3) base
+        if np.any(p[:, 2] < 0.0):
+            return _Hit(("d405_housing", "table"))
+        for name, c, R, half in self._boxes:
+            if np.any(np.all(np.abs((p - c) @ R) <= half, axis=1)):
+                return _Hit(("d405_housing", name))
+        return res
+
+    def with_obstacles(self, obstacles):  # pragma: no cover - the gate's API, unused here
+        return self.checker.with_obstacles(obstacles)
+
+
+def planning_checker(scene: dict, inflate: float = 0.015, T_flange_cam=None):
     """A collision checker for planning: the layout's obstacles grown by ``inflate`` [m] on every side,
-    so paths chosen with it keep clear of what the safety gate (exact boxes) would refuse."""
+    so paths chosen with it keep clear of what the safety gate (exact boxes) would refuse; with
+    ``T_flange_cam`` also the wrist camera's housing against the grown boxes and the table."""
     from gpdap.kinematics.collision import CollisionChecker, Obstacle
 
+    boxes = list(scene.get("obstacles", ()))
     obs = [Obstacle.from_box(o["center"], [v + 2 * inflate for v in o["size"]], float(o.get("yaw", 0.0)),
-                             name=o.get("name", f"obstacle_{i}")) for i, o in enumerate(scene.get("obstacles", ()))]
-    return CollisionChecker(obstacles=tuple(obs))
+                             name=o.get("name", f"obstacle_{i}")) for i, o in enumerate(boxes)]
+    checker = CollisionChecker(obstacles=tuple(obs))
+    if T_flange_cam is None:
+        return checker
+    return CameraAwareChecker(checker, boxes, T_flange_cam, inflate)
 
 
 def make_gate(scene: dict):
@@ -77,7 +126,7 @@ class MockBackend:
         channel = f"gpdap-trial-{os.getpid()}-{next(_channels)}"
         self.mock = MockPiper(channel, "virtual", realtime=False, world=self.world, seed=config.seed).start()
         self.gate = make_gate(self.scene)
-        self.planner_collision = planning_checker(self.scene)
+        self.planner_collision = planning_checker(self.scene, T_flange_cam=self.T_flange_cam)
         self.arm = PiperArm(channel, "virtual", clock=self.mock.clock, safety=self.gate)
         try:
             self.arm.connect()
@@ -159,7 +208,7 @@ class RealBackend:
             scene = generate_scene(config.level, config.seed, config.placement).to_dict()
         self.scene = scene
         self.gate = make_gate(scene)
-        self.planner_collision = planning_checker(scene)
+        self.planner_collision = planning_checker(scene, T_flange_cam=self.T_flange_cam)
         self.arm = PiperArm(config.can_channel, "socketcan", safety=self.gate)
         self.arm.connect()  # DriverInitError: interface missing / down / no feedback, with the likely cause
         try:
