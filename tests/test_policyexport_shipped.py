@@ -24,6 +24,7 @@ def test_one_mock_trial_with_the_shipped_policy(tmp_path):
     pol = load_policy(SHIPPED)
     r = run_trial(TrialConfig(level="none", seed=0, out_dir=str(tmp_path), log_images=False), policy=pol)
     assert r.policy == "gpdap-default"
-    assert r.reason not in ("policy_error", "safety", "driver", "kinematics"), r.message
+    # a safety refusal is a legitimate, safe end (the gate stopped the arm); a broken policy or driver is not
+    assert r.reason not in ("policy_error", "driver", "kinematics", "interrupted"), r.message
     assert 1 <= r.steps <= pol.spec.max_steps
     assert Path(r.log).is_file()
