@@ -4,7 +4,8 @@ It runs the trial loop's own parts (``gpdap.trial``): the reset module's scene, 
 the target locator, grasp detection every ``spec.detect_every`` steps into the voxel fusion
 (``gpdap.trial.Perception``), the contract observation (``gpdap.policy.observation``), the TCP
 delta applied as the trial applies it (``apply_delta``), IK seeded from the current joints and
-the safety gate with the layout's obstacles. Only the CAN driver and the 200 Hz ruckig stream are
+the safety gate with the layout's obstacles (checked at ``path_checks`` points of the joint path;
+a refusal ends the episode like a collision, as the trial ends on a gate refusal). Only the CAN driver and the 200 Hz ruckig stream are
 bypassed for speed: an accepted goal is reached by teleporting the MuJoCo arm (``World.teleport_arm``)
 after the gate has checked it and its joint change fits the policy period at the rated speed.
 
@@ -68,6 +69,8 @@ class EnvConfig:
     success_distance: float = 0.10  # [m]
     grasp_candidates: int = 4  # best ROI grasps tried at the trigger
     pregrasp: float = 0.08  # [m]
+    path_checks: int = 4  # gate checks along the joint path of a step (the last is the goal)
+    refusal_ends_episode: bool = True  # a gate refusal ends the episode as a collision, like the trial
 
     def __post_init__(self):
         bad = [lv for lv in self.levels if lv not in LEVELS]
@@ -83,6 +86,7 @@ class EnvConfig:
                 "noise": self.noise, "detector": "antipodal", "detector_seeds": self.detector_seeds,
                 "target_from": "layout", "success_visibility": self.success_visibility,
                 "success_distance": self.success_distance, "reward": self.reward.to_dict(),
+                "path_checks": self.path_checks, "refusal_ends_episode": self.refusal_ends_episode,
                 "motion": "IK + safety gate, arm teleported (CAN driver and ruckig stream bypassed)"}
 
 
@@ -160,10 +164,13 @@ class GpdapEnv(gym.Env):
             res = solve_ik(T_goal, q, restarts=0)
             refused = not res.success or bool(np.any(np.abs(res.q - q) > JOINT_MAX_VELOCITY * spec.action.period))
             if not refused:
-                try:
-                    self.gate.check(res.q)
+                try:  # the goal and the joint path to it (the trial's gate checks every streamed sample)
+                    for f in np.linspace(0.0, 1.0, cfg.path_checks + 1)[1:]:
+                        self.gate.check(q + f * (res.q - q))
                 except SafetyError:
                     refused = True
+                    if cfg.refusal_ends_episode:  # as in the trial: a gate refusal stops the trial
+                        self.collided = terminal = True
             if not refused:
                 self.world.teleport_arm(res.q)
                 if metrics.collision(self.world).collided:

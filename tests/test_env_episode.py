@@ -56,8 +56,8 @@ def test_unsafe_motion_is_refused_and_held(env):
         _, r, done, _, info = env.step(down)
         if info["refused"]:
             refused = True
-            assert np.allclose(env.world.arm_qpos(), q_before)  # held
-            assert r < step_reward(0, 40, grasp_score=1, p_tcp=[0, 0, 0], p_target=[0, 0, 0]).total
+            assert np.allclose(env.world.arm_qpos(), q_before)  # the arm never went there
+            assert done and info["collision"] and not info["success"]  # a refusal ends it, as in the trial
             break
         if done:
             break
