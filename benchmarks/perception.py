@@ -33,6 +33,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from gpdap.perception.antipodal import AntipodalDetector  # noqa: E402
 from gpdap.perception.fusion import GraspFusion  # noqa: E402
+from gpdap.kinematics.model import GRIPPER_STROKE  # noqa: E402
 from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup, grasp_to_tcp_pose  # noqa: E402
 from sim_mock.graspability import oracle_feasible  # noqa: E402
 
@@ -172,24 +173,53 @@ class MockPipeline:
         print("  per stage (median, 848x480): " + ", ".join(parts))
 
 
-def execute_best(world, grasps, target, q_view, max_tries=20):
-    """The best-scoring grasp the arm reaches (IK of the 8 cm pre-grasp and of the grasp, either
-    symmetric reading), run through ``sim_mock.metrics.grasp_and_lift``; a grasp whose straight
-    approach IK cannot follow is skipped like an unreachable one. Returns (reason, rank)."""
+def cloud_obstacles(points_base, roi, voxel=0.01, min_z=0.005):
+    """The seen scene outside the target's ROI as obstacle boxes: a ``voxel`` cube at the
+    centroid of each occupied cell of the cloud (base frame, above the table). Perception only."""
+    from gpdap.kinematics.collision import Obstacle
+    from gpdap.perception.antipodal import voxel_downsample
+
+    p = points_base[points_base[:, 2] > min_z]
+    if roi is not None:
+        p = p[~roi(p)]
+    if len(p) == 0:
+        return []
+    return [Obstacle.from_box(c, (voxel,) * 3, name=f"cloud{i}") for i, c in enumerate(voxel_downsample(p, voxel))]
+
+
+def execute_best(world, grasps, target, q_view, checker=None, max_tries=100):
+    """The best-scoring grasp the arm can execute, run through ``sim_mock.metrics.grasp_and_lift``:
+    IK of the 8 cm pre-grasp (seeded at the view) and of the grasp (seeded at the pre-grasp),
+    either symmetric reading, and, with ``checker`` (a CollisionChecker holding the seen scene),
+    an arm clear of it at both; grasps that fail are skipped, as the approach planner would.
+    A grasp whose straight approach IK cannot follow is skipped like an unreachable one.
+    Returns (reason, rank): reason ``no_grasp`` (none detected), ``ik_failed`` (none reachable),
+    ``arm_collides`` (reachable ones all hit the seen scene) or the grasp-and-lift outcome."""
     from gpdap.kinematics import solve_ik
     from sim_mock.metrics import grasp_and_lift
 
+    blocked = False
     for i in range(min(len(grasps), max_tries)):
         R, t, d, w = grasps.rotations[i], grasps.translations[i], grasps.depths[i], grasps.widths[i]
         for Ri in (R, R @ FLIP_APPROACH):
             T = grasp_to_tcp_pose(Ri, t, d)
-            pre = solve_ik(grasp_to_tcp_pose(Ri, t, d, standoff=0.08), q_view, restarts=8)
-            if pre.success and solve_ik(T, pre.q, restarts=4).success:
-                world.teleport_arm(pre.q)  # grasp_and_lift teleports to the pre-grasp from here
-                res = grasp_and_lift(world, T, float(w), target=target)
-                if res.reason != "ik_failed":
-                    return res.reason, i
-    return ("no_grasp" if len(grasps) == 0 else "ik_failed"), -1
+            pre = solve_ik(grasp_to_tcp_pose(Ri, t, d, standoff=0.08), q_view, restarts=2)
+            if not pre.success:
+                continue
+            at = solve_ik(T, pre.q, restarts=0)
+            if not at.success:
+                continue
+            w_open = min(GRIPPER_STROKE, float(w) + 0.02)
+            if checker is not None and (checker.check(pre.q, w_open).colliding or checker.check(at.q, w_open).colliding):
+                blocked = True
+                continue
+            world.teleport_arm(pre.q)  # grasp_and_lift teleports to the pre-grasp from here
+            res = grasp_and_lift(world, T, float(w), target=target)
+            if res.reason != "ik_failed":
+                return res.reason, i
+    if len(grasps) == 0:
+        return "no_grasp", -1
+    return ("arm_collides" if blocked else "ik_failed"), -1
 
 
 def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
@@ -213,6 +243,7 @@ def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
 
 def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     from gpdap.kinematics import forward_kinematics
+    from gpdap.kinematics.collision import CollisionChecker
     from sim_mock.camera import MockD405
 
     world.teleport_arm(q)
@@ -221,11 +252,13 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     cam.connect()
     frame = cam.read()
     T_base_cam = forward_kinematics(q, "flange") @ world.T_flange_cam
-    _, g = pipe.run(frame, T_base_cam, focus)
+    pts, g = pipe.run(frame, T_base_cam, focus)
     n_all = len(g)
     if roi is not None:
         g = g[roi(g.translations)]
-    out = execute_best(world, g, target, q)
+    pts_base = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
+    checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi))
+    out = execute_best(world, g, target, q, checker)
     if os.environ.get("PERCEPTION_VERBOSE"):
         print(f"    {n_all} grasps, {len(g)} on the target: {out}")
     return out

@@ -153,3 +153,20 @@ def test_known_support_plane_keeps_fingers_above_a_cropped_table():
                     assert (t + R @ [x, y, z])[2] > 0.0
     n, o = plane_in_camera(T)
     np.testing.assert_allclose(base[:50, 2], pts[:50] @ n + o, atol=1e-12)  # signed height above the table
+
+
+def test_tilted_approach_variants_survive_nms():
+    # one contact pair gives approaches pitched about the closing axis in 10 deg steps (the arm at
+    # the edge of its workspace reaches only a few pitches): NMS must keep them apart
+    size, yaw = (0.04, 0.09, 0.05), 0.4  # only the 40 mm pair fits the stroke
+    pts, T = box_scene([(size, (0.0, 0.0), yaw)])
+    gb = AntipodalDetector().detect(pts).transform(T)
+    across = np.abs(gb.rotations[:, :, 1] @ _rot_z(yaw)[:, 0]) > np.cos(np.deg2rad(12))
+    top = gb.translations[:, 2] > size[2] - 0.01
+    pitch = np.degrees(np.arccos(np.clip(-gb.rotations[across & top, 2, 0], -1.0, 1.0)))  # from straight down
+    assert pitch.min() < 10.0 and pitch.max() > 50.0
+    assert np.unique(np.round(pitch / 10.0)).size >= 7  # 10 deg pitch steps kept (20-deg steps fail this)
+    with pytest.raises(ConfigError):
+        AntipodalConfig(tilts=(0.0, np.deg2rad(95.0)))
+    with pytest.raises(ConfigError):
+        AntipodalConfig(max_contacts=0)

@@ -50,7 +50,8 @@ class AntipodalConfig:
     n_angles: int = 6  # closing axes per seed: two voted directions, their perpendiculars, then evenly spread
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
     # [rad] the approach turned about the closing axis (same contacts; variants for reach)
-    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0, -20.0, 20.0, -35.0, 35.0, -50.0, 50.0, -65.0, 65.0]))
+    # (10 deg steps to 70 deg either way: at the edge of the workspace only a few pitches reach)
+    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0] + [s * k for k in range(10, 71, 10) for s in (-1.0, 1.0)]))
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
@@ -64,20 +65,24 @@ class AntipodalConfig:
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
     nms_translation: float = 0.02  # [m]
-    nms_rotation: float = np.deg2rad(20.0)  # [rad] (below the tilt step, so tilted variants survive)
-    max_grasps: int = 100
+    nms_rotation: float = np.deg2rad(8.0)  # [rad] (below the tilt step, so tilted variants survive)
+    max_grasps: int = 200
     dedup_translation: float = 0.006  # [m] candidates in one cell of this size
     dedup_rotation: float = np.deg2rad(12.0)  # [rad] and of this angle (approach, closing) are one
-    max_collision_checks: int = 480  # at most this many candidates reach the collision filter,
+    max_contacts: int = 200  # contact grasps (before tilting) kept after de-duplication, best first
+    max_collision_checks: int = 1200  # at most this many candidates reach the collision filter,
     collision_batch: int = 64  # best first, in batches of this size,
-    min_free: int = 40  # until this many are collision-free
+    min_free: int = 100  # until this many are collision-free
     seed: int = 0
 
     def __post_init__(self):
         if not 0 < self.voxel_size < 0.05:
             raise ConfigError(f"voxel_size must be in (0, 0.05) m, got {self.voxel_size}")
-        if self.num_seeds < 1 or self.n_angles < 1 or self.max_grasps < 1 or self.normal_k < 3:
-            raise ConfigError("num_seeds, n_angles, max_grasps must be >= 1 and normal_k >= 3")
+        if (self.num_seeds < 1 or self.n_angles < 1 or self.max_grasps < 1 or self.max_contacts < 1
+                or self.normal_k < 3):
+            raise ConfigError("num_seeds, n_angles, max_grasps, max_contacts must be >= 1 and normal_k >= 3")
+        if not self.tilts or max(abs(t) for t in self.tilts) >= np.pi / 2:
+            raise ConfigError(f"tilts must be non-empty, each in (-pi/2, pi/2) rad, got {self.tilts}")
         if not self.depths or min(self.depths) <= 0 or max(self.depths) >= self.pad_length:
             raise ConfigError(f"depths must be in (0, pad_length={self.pad_length}) m, got {self.depths}")
         if not 0 < self.stroke <= GRIPPER_STROKE + 1e-9:
@@ -238,8 +243,7 @@ class AntipodalDetector:
         cand = s_ * A + pa  # pairs come out ordered by seed; order by candidate
         order = np.argsort(cand, kind="stable")
         cand, y_, z_, x_, align = cand[order], y_[order], z_[order], x_[order], align[order]
-        tilts = np.asarray(cfg.tilts, dtype=np.float64)
-        found = []  # GraspNet rows per depth
+        parts = []  # per depth: the contact grasps (tilt 0)
         for d in cfg.depths:
             m = (x_ >= d - cfg.pad_length) & (x_ <= d)
             if not m.any():
@@ -250,24 +254,28 @@ class AntipodalDetector:
             si, ai = ids // A, ids % A
             c = ca[si, ai, None] * t1[si] + sa[si, ai, None] * t2[si]
             h = ca[si, ai, None] * t2[si] - sa[si, ai, None] * t1[si]
-            t = p0[si] + yc[:, None] * c
-            ray = t / np.linalg.norm(t, axis=1, keepdims=True)  # camera -> grasp
-            # GPG-style variants: the approach turned about the closing axis keeps the same contacts;
-            # approaches along the camera's line of sight are preferred (the wrist got there)
-            for phi in tilts:
-                a_t = np.cos(phi) * a[si] + np.sin(phi) * h
-                h_t = np.cos(phi) * h - np.sin(phi) * a[si]
-                R = np.stack([a_t, c, h_t], axis=2)  # columns approach, closing, height
-                view = np.clip(np.sum(a_t * ray, axis=1), 0.0, 1.0)
-                found.append(GraspGroup.from_parts(score * (1.0 - cfg.view_weight * (1.0 - view)), width, R, t,
-                                                   heights=cfg.finger_height, depths=d).array)
-        if not found:
+            parts.append((score, width, np.full(ids.size, d), a[si], c, h, p0[si] + yc[:, None] * c))
+        if not parts:
             return GraspGroup()
-        # the collision filter, best candidates first, in batches until enough are free
+        score, width, depth, a0, c, h, t = (np.concatenate(z) for z in zip(*parts))
         # near-duplicates (neighbouring seeds re-centre onto the same grasp) share their collision
-        # status: merge them first so the filter sees diverse candidates
-        g = _dedup(GraspGroup(np.concatenate(found)).sort(), cfg.dedup_translation, cfg.dedup_rotation)
-        g = g[: cfg.max_collision_checks]
+        # status: merge them, then keep the best ``max_contacts`` contact grasps
+        keep = _dedup_parts(score, t, a0, c, cfg.dedup_translation, cfg.dedup_rotation)[: cfg.max_contacts]
+        score, width, depth, a0, c, h, t = score[keep], width[keep], depth[keep], a0[keep], c[keep], h[keep], t[keep]
+        # GPG-style variants: the approach turned about the closing axis keeps the same contacts
+        # (ways for the arm to reach); approaches along the camera's line of sight are preferred
+        phi = np.asarray(cfg.tilts, dtype=np.float64)[None, :, None]  # (1, T, 1)
+        a_t = np.cos(phi) * a0[:, None] + np.sin(phi) * h[:, None]  # (B, T, 3)
+        h_t = np.cos(phi) * h[:, None] - np.sin(phi) * a0[:, None]
+        c_t = np.broadcast_to(c[:, None], a_t.shape)
+        ray = t / np.linalg.norm(t, axis=1, keepdims=True)  # camera -> grasp
+        view = np.clip(np.einsum("btk,bk->bt", a_t, ray), 0.0, 1.0)
+        nt = phi.shape[1]
+        g = GraspGroup.from_parts((score[:, None] * (1.0 - cfg.view_weight * (1.0 - view))).ravel(),
+                                  np.repeat(width, nt), np.stack([a_t, c_t, h_t], axis=3).reshape(-1, 3, 3),
+                                  np.repeat(t, nt, axis=0), heights=cfg.finger_height, depths=np.repeat(depth, nt))
+        # the collision filter, best candidates first, in batches until enough are free
+        g = g.sort()[: cfg.max_collision_checks]
         free = np.zeros(len(g), dtype=bool)
         for lo_i in range(0, len(g), cfg.collision_batch):
             b = g[lo_i:lo_i + cfg.collision_batch]
@@ -367,18 +375,19 @@ def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.
     return np.stack(cols[:max(n_angles, 1)], axis=1)
 
 
-def _dedup(g: GraspGroup, cell: float, angle: float) -> GraspGroup:
-    """The best of each group of near-identical grasps (``g`` sorted best first): same cell of the
-    centre, same direction cells of the approach and of the closing axis (sign-free)."""
-    if len(g) == 0:
-        return g
-    R = g.rotations
-    c = R[:, :, 1] * np.where(np.argmax(np.abs(R[:, :, 1]), axis=1, keepdims=True) == np.arange(3),
-                              np.sign(R[:, :, 1]), 0).sum(axis=1, keepdims=True)  # sign-free closing
-    keys = np.concatenate([np.floor(g.translations / cell), np.round(R[:, :, 0] / angle),
-                           np.round(c / angle)], axis=1).astype(np.int64)
+def _dedup_parts(score, t, a, c, cell: float, angle: float) -> np.ndarray:
+    """Indices, best first, of the best of each group of near-identical grasps: same cell of the
+    centre ``t`` (N, 3), same direction cells of the approach ``a`` and of the closing axis ``c``
+    (sign-free)."""
+    if score.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-score, kind="stable")
+    c = c[order]
+    c = c * np.sign(c[np.arange(len(c)), np.argmax(np.abs(c), axis=1)])[:, None]  # sign-free closing
+    keys = np.concatenate([np.floor(t[order] / cell), np.round(a[order] / angle), np.round(c / angle)],
+                          axis=1).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
-    return g[np.sort(first)]
+    return order[np.sort(first)]
 
 
 def _spread_seeds(P, candidates, spacing, n, rng):
