@@ -42,29 +42,21 @@ import numpy as np  # noqa: E402
 
 from gpdap.errors import ConfigError  # noqa: E402
 from gpdap.kinematics.export import mjcf_document, mjcf_parts  # noqa: E402
-from gpdap.kinematics.model import GRIPPER_STROKE, HOME_Q, JOINT_NAMES, TCP_OFFSET  # noqa: E402
+from gpdap.kinematics.model import (  # noqa: E402
+    D405_HOUSING,
+    GRIPPER_STROKE,
+    HOME_Q,
+    JOINT_NAMES,
+    NOMINAL_T_FLANGE_CAM,
+    TCP_OFFSET,
+)
 
 CAMERA_NAME = "wrist_cam"
-D405_HOUSING = (0.042, 0.042, 0.023)  # [m] width, height, depth of the D405 body behind its glass
 _R_CV_MJ = np.diag([1.0, -1.0, -1.0])  # OpenCV optical <-> MuJoCo camera (180 deg about x)
 _VISIBLE_GROUPS = (1, 1, 1, 1, 0, 0)  # groups 0-2 scene, 3 the arm's collision geoms
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _default_T_flange_cam() -> np.ndarray:
-    """The mock's true camera mount: above the gripper (flange -x), looking along the approach
-    axis, image 'down' towards the fingers."""
-    T = np.eye(4)
-    T[:3, :3] = _rot_z(-np.pi / 2)
-    T[:3, 3] = [-0.065, 0.0, 0.055]
-    return T
-
-
-DEFAULT_T_FLANGE_CAM = _default_T_flange_cam()
+DEFAULT_T_FLANGE_CAM = NOMINAL_T_FLANGE_CAM  # the mock's true mount: the bracket's design mount
 
 
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+
 from gpdap.calibration.board import BoardConfig
 from gpdap.calibration.detect import BoardDetector, BoardView, DetectionConfig
 from gpdap.calibration.handeye import HandEyeReport, calibrate_hand_eye, mean_pose, solve_hand_eye
@@ -28,18 +29,9 @@ from gpdap.calibration.synthetic import look_at
 from gpdap.drivers.camera import Intrinsics, RGBDFrame
 from gpdap.errors import CalibrationError, ConfigError
 from gpdap.kinematics import JOINT_LOWER, JOINT_UPPER, READY_Q, forward_kinematics, solve_ik
+from gpdap.kinematics.model import NOMINAL_T_FLANGE_CAM  # the wrist bracket's design mount
 
 
-def _nominal_mount() -> np.ndarray:
-    """The wrist bracket's design mount: camera above the gripper (flange -x), looking along the
-    approach axis, image 'down' towards the fingers (the mock's default mount is the same)."""
-    T = np.eye(4)
-    T[:3, :3] = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # Rz(-90 deg)
-    T[:3, 3] = [-0.065, 0.0, 0.055]
-    return T
-
-
-NOMINAL_T_FLANGE_CAM = _nominal_mount()
 NOMINAL_BOARD_CENTRE = (0.38, 0.0)  # [m] in base, on the table; the board's long side across (along y)
 
 

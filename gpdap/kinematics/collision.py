@@ -34,6 +34,7 @@ from gpdap.kinematics.model import (
     Capsule,
     PiperModel,
     default_model,
+    NOMINAL_T_FLANGE_CAM,
     finger_boxes,
     link_shapes,
 )
@@ -113,20 +114,23 @@ class CollisionChecker:
         pm = self.model or default_model()
         object.__setattr__(self, "model", pm)
         gm = pin.GeometryModel()
-        names: list[str] = []
-        for i, s in enumerate(link_shapes(pm.tcp_offset)):
+        names: list[str] = []  # shown in reports ("camera" for the D405 housing)
+        links: list[str] = []  # the link each shape rides on
+        for i, s in enumerate(link_shapes(pm.tcp_offset, camera=NOMINAL_T_FLANGE_CAM)):
             g, M = _capsule(s) if isinstance(s, Capsule) else _box(s)
-            gm.addGeometryObject(pin.GeometryObject(f"{s.link}_{i}", _LINK_INDEX[s.link], M, g))
-            names.append(s.link)
+            gm.addGeometryObject(pin.GeometryObject(f"{s.name or s.link}_{i}", _LINK_INDEX[s.link], M, g))
+            names.append(s.name or s.link)
+            links.append(s.link)
         self_fingers = []
         for fname, fb in zip(("finger_left", "finger_right"), finger_boxes(GRIPPER_STROKE, pm.tcp_offset)):
             g, M = _box(fb)
             self_fingers.append(gm.addGeometryObject(pin.GeometryObject(fname, 6, M, g)))
             names.append(fname)
+            links.append(fname)
         robot = list(range(len(names)))
         pairs: list[tuple[int, int]] = []
         for i, j in itertools.combinations(robot, 2):
-            a, b = names[i], names[j]
+            a, b = links[i], links[j]
             if abs(_LINK_INDEX[a] - _LINK_INDEX[b]) >= 2 and (a, b) not in EXCLUDED_SELF_PAIRS:
                 pairs.append((i, j))
         n_self = len(pairs)
@@ -135,7 +139,7 @@ class CollisionChecker:
                 pin.GeometryObject("table", 0, pin.SE3.Identity(), coal.Halfspace(np.array([0.0, 0.0, 1.0]), float(self.table_z)))
             )
             names.append("table")
-            pairs += [(i, t) for i in robot if names[i] not in TABLE_EXCLUDED]
+            pairs += [(i, t) for i in robot if links[i] not in TABLE_EXCLUDED]
         for o in self.obstacles:
             M = pin.SE3(o.T_base_box[:3, :3].copy(), o.T_base_box[:3, 3].copy())
             k = gm.addGeometryObject(pin.GeometryObject(f"obstacle:{o.name}", 0, M, coal.Box(*(2.0 * np.array(o.half_extents)))))

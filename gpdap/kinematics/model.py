@@ -69,6 +69,7 @@ class Capsule:
     p0: tuple[float, float, float]
     p1: tuple[float, float, float]
     radius: float
+    name: str = ""  # shown in collision reports instead of the link name when set
 
 
 @dataclass(frozen=True)
@@ -78,12 +79,41 @@ class Box:
     link: str
     center: tuple[float, float, float]
     half: tuple[float, float, float]
+    name: str = ""  # shown in collision reports instead of the link name when set
 
 
-def link_shapes(tcp_offset: float = TCP_OFFSET) -> list[Capsule | Box]:
+def _nominal_T_flange_cam() -> np.ndarray:
+    """The wrist bracket's design mount of the D405: above the gripper (flange -x), looking along
+    the approach axis, image 'down' towards the fingers. The mock's true mount defaults to it."""
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # Rz(-90 deg)
+    T[:3, 3] = [-0.065, 0.0, 0.055]
+    return T
+
+
+NOMINAL_T_FLANGE_CAM = _nominal_T_flange_cam()
+D405_HOUSING = (0.042, 0.042, 0.023)  # [m] width, height, depth of the D405 body behind its glass
+
+
+def camera_housing_box(T_flange_cam: np.ndarray = NOMINAL_T_FLANGE_CAM, pad: float = 0.003) -> Box:
+    """The D405 housing (behind the glass, camera z from -depth to 0) as a flange-frame box: the
+    axis-aligned bound of the housing at ``T_flange_cam``, grown by ``pad`` [m] on every side."""
+    half = np.asarray(D405_HOUSING) / 2
+    c_cam = np.array([0.0, 0.0, -half[2] - 0.001])
+    R, t = np.asarray(T_flange_cam)[:3, :3], np.asarray(T_flange_cam)[:3, 3]
+    center = R @ c_cam + t
+    extent = np.abs(R) @ half + pad
+    return Box("link6", tuple(float(v) for v in center), tuple(float(v) for v in extent), name="camera")
+
+
+def link_shapes(tcp_offset: float = TCP_OFFSET, camera: np.ndarray | None = None) -> list[Capsule | Box]:
     """Collision shapes fitted to the PiPER's real link dimensions (the gripper with fingers closed
-    to mid stroke is covered by the palm box plus finger boxes; see :func:`finger_boxes`)."""
-    return [
+    to mid stroke is covered by the palm box plus finger boxes; see :func:`finger_boxes`).
+
+    ``camera``: a ``T_flange_cam`` (4x4) to add the wrist D405's housing at that mount (the
+    collision checker, and so the safety gate, uses the nominal mount); None: the bare arm, as the
+    MJCF export has it (the mock world adds its housing at its own, possibly different, mount)."""
+    shapes: list[Capsule | Box] = [
         Capsule("base", (0.0, 0.0, 0.0), (0.0, 0.0, 0.06), 0.055),
         Capsule("link1", (0.0, 0.0, -0.03), (0.0, 0.0, 0.0), 0.045),
         # upper arm: joint 2 -> joint 3 along x of link 2 (a2 = 285 mm)
@@ -95,6 +125,9 @@ def link_shapes(tcp_offset: float = TCP_OFFSET) -> list[Capsule | Box]:
         # gripper palm on the flange (link 6), up to where the fingers start
         Box("link6", (0.0, 0.0, 0.045), (0.03, 0.055, 0.045)),
     ]
+    if camera is not None:
+        shapes.append(camera_housing_box(camera))
+    return shapes
 
 
 def finger_boxes(opening: float, tcp_offset: float = TCP_OFFSET) -> list[Box]:
