@@ -30,7 +30,14 @@ def main() -> None:
     ap.add_argument("--level", default="medium")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--seed", type=int, default=500)
+    ap.add_argument("--slow-every", type=int, default=None,
+                    help="mock end pose / per-motor high-rate feedback every Nth 5 ms cycle (1 = the real 200 Hz; "
+                         "default: gpdap.trial_backends.MOCK_SLOW_EVERY)")
     args = ap.parse_args()
+    import gpdap.trial_backends as tb
+
+    if args.slow_every is not None:
+        tb.MOCK_SLOW_EVERY = args.slow_every
 
     import tempfile
 
@@ -38,7 +45,9 @@ def main() -> None:
     from gpdap.trial import cloud_from_frame, run_trial
     from gpdap.trial_backends import MockBackend
 
-    print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
+    slow = getattr(tb, "MOCK_SLOW_EVERY", 1)  # older trees have no such setting: every cycle
+    print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs); mock slow feedback groups "
+          f"every {slow} cycle(s) ({200 / slow:.0f} Hz)")
     out = tempfile.mkdtemp(prefix="gpdap-bench-")
     # --- parts -------------------------------------------------------------------------------
     cfg = make_config(policy="static", level=args.level, seed=args.seed, out=out)
@@ -46,9 +55,9 @@ def main() -> None:
     try:
         q = np.asarray(be.arm.state.q)
         n = 400
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         be.arm.stream(np.tile(q, (n, 1)))
-        cyc = (time.perf_counter() - t0) / n
+        cyc, cyc_cpu = (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
         t0 = time.perf_counter()
         frames = [be.camera.read() for _ in range(10)]
         rend = (time.perf_counter() - t0) / 10
@@ -70,28 +79,32 @@ def main() -> None:
     finally:
         be.close()
     print(f"one 200 Hz cycle (PiperArm.stream -> virtual bus -> MockPiper physics + feedback): {cyc * 1e3:.2f} ms "
-          f"wall per 5 ms simulated (x{0.005 / cyc:.2f} real time for streaming alone)")
+          f"wall ({cyc_cpu * 1e3:.2f} ms CPU) per 5 ms simulated (x{0.005 / cyc:.2f} real time for streaming alone)")
     print(f"wrist RGB-D render {cfg.spec.camera_width}x{cfg.spec.camera_height}: {rend * 1e3:.1f} ms; ground-truth "
           f"metrics of a step (2 segmentation renders + contacts): {met * 1e3:.1f} ms; antipodal detection "
           f"({len(pts)} points): {dt_det * 1e3:.0f} ms")
     # --- whole trials --------------------------------------------------------------------------
     pols = [p for p in args.policies.split(",") if p]
-    sim = wall = 0.0
+    sim = wall = cpu = 0.0
     rows = []
     t_all = time.perf_counter()
     for i in range(args.trials):
         pol = pols[i % len(pols)]
         cfg = make_config(policy=pol, level=args.level, seed=args.seed + i // len(pols), out=out, steps=args.steps)
+        c0 = time.process_time()
         r = run_trial(cfg)
+        c1 = time.process_time() - c0
+        cpu += c1
         sim += r.sim_time
         wall += r.wall_time
         rows.append((pol, cfg.seed, r.steps, r.sim_time, r.wall_time, r.reason))
         print(f"  {pol:<7} seed {cfg.seed:<5} steps {r.steps:>3}  sim {r.sim_time:6.2f} s  wall {r.wall_time:6.2f} s  "
-              f"x{r.sim_time / r.wall_time:.2f}  {r.reason}")
+              f"x{r.sim_time / r.wall_time:.2f}  CPU {c1:6.2f} s  {r.reason}")
     t_all = time.perf_counter() - t_all
     print(f"{args.trials} trials ({args.level}, step limit {args.steps}) in {t_all:.1f} s: "
           f"{60 * args.trials / t_all:.2f} trials per minute on one process; real-time factor "
-          f"{sim / wall:.2f} (simulated / wall seconds, setup included)")
+          f"{sim / wall:.2f} (simulated / wall seconds, setup included); {sim / cpu:.2f} per CPU second of this process "
+          f"(less sensitive to other load on a shared machine)")
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 

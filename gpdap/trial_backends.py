@@ -23,6 +23,9 @@ from gpdap.errors import ConfigError
 from gpdap.kinematics import forward_kinematics
 
 _channels = itertools.count()
+# the mock's end pose (0x2A2-4) and per-motor high-rate (0x251-6) feedback every 5th cycle (40 Hz) on the
+# simulated clock: nothing in a trial reads them, and it cuts the cycle cost (benchmarks/trials.py --slow-every)
+MOCK_SLOW_EVERY = 5
 
 
 def layout_obstacles(scene: dict):
@@ -124,7 +127,8 @@ class MockBackend:
         self.world = World.from_scene(spec, T_flange_cam=self.T_flange_cam_true)
         self.target = spec.target.name
         channel = f"gpdap-trial-{os.getpid()}-{next(_channels)}"
-        self.mock = MockPiper(channel, "virtual", realtime=False, world=self.world, seed=config.seed).start()
+        self.mock = MockPiper(channel, "virtual", realtime=False, world=self.world, seed=config.seed,
+                              slow_every=MOCK_SLOW_EVERY).start()
         self.gate = make_gate(self.scene)
         self.planner_collision = planning_checker(self.scene, T_flange_cam=self.T_flange_cam)
         self.arm = PiperArm(channel, "virtual", clock=self.mock.clock, safety=self.gate)

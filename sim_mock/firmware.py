@@ -35,6 +35,7 @@ In real-time mode hold ``mock.lock`` while reading ``mock.world`` from another t
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -77,7 +78,8 @@ class MockPiper:
     """The mock arm on ``channel``; ``start()`` / ``stop()`` or use it as a context manager."""
 
     def __init__(self, channel: str = "gpdap-mock", interface: str = "virtual", realtime: bool = True, world=None, *,
-                 clock: SimClock | None = None, seed: int = 0, collision_level: int = 4, enabled: bool = False):
+                 clock: SimClock | None = None, seed: int = 0, collision_level: int = 4, enabled: bool = False,
+                 slow_every: int = 1):
         if world is None:
             from sim_mock.world import World
 
@@ -85,6 +87,12 @@ class MockPiper:
         self.channel, self.interface, self.realtime = channel, interface, bool(realtime)
         self.world = world
         self.physics = ArmPhysics(world)
+        if not (isinstance(slow_every, int) and 1 <= slow_every <= LOW_RATE_EVERY):
+            raise ValueError(f"slow_every must be an integer in 1..{LOW_RATE_EVERY}, got {slow_every!r}")
+        if self.realtime and slow_every != 1:
+            raise ValueError("slow_every > 1 (end pose / per-motor high-rate feedback below 200 Hz) is for the "
+                             "simulated clock only: a real-time mock keeps the real rates any client may rely on")
+        self.slow_every = slow_every
         if self.realtime:
             if clock is not None:
                 raise ValueError("a real-time mock runs on wall-clock time; pass clock only with realtime=False")
@@ -323,6 +331,8 @@ class MockPiper:
             return int(self.faults.err_code)
         q = self.physics.qpos()
         over = (q < JOINT_LOWER - 0.02) | (q > JOINT_UPPER + 0.02)
+        if not over.any():
+            return 0
         return int(sum(1 << (8 + j) for j in range(6) if over[j]))
 
     def _frames(self) -> list[can.Message]:
@@ -334,21 +344,31 @@ class MockPiper:
                     pp.encode_gripper_command(ph.gripper_width(), 1.0)]
         status = pp.ArmStatus(self.ctrl_mode, self.arm_status(), self.move_mode, 0, reached, 0, self.err_code())
         out = [pp.encode_status(status)]
-        T = forward_kinematics(q, "flange")
-        R = T[:3, :3]
-        pose = (*T[:3, 3], np.arctan2(R[2, 1], R[2, 2]), np.arcsin(np.clip(-R[2, 0], -1, 1)), np.arctan2(R[1, 0], R[0, 0]))
-        out += pp.encode_end_pose(pose)
+        slow = self._cycle % self.slow_every == 0
+        if slow:
+            out += self._end_pose_frames(q)
         out += pp.encode_joint_feedback(q)
         g_status = (0x40 if self.gripper_enabled else 0) | 0x80
         out.append(pp.encode_gripper_feedback(ph.gripper_width(), ph.gripper_effort(), g_status))
-        cur = ph.motor_currents()
-        out += [pp.encode_motor_high(j + 1, float(np.clip(qd[j], -32.7, 32.7)), float(np.clip(cur[j], -32.7, 32.7)), q[j])
-                for j in range(6)]
+        cur = ph.motor_currents().tolist()  # python floats: scalar clipping without numpy calls
+        if slow:
+            ql, qdl = q.tolist(), qd.tolist()
+            out += [pp.encode_motor_high(j + 1, min(max(qdl[j], -32.7), 32.7), min(max(cur[j], -32.7), 32.7), ql[j])
+                    for j in range(6)]
         if self._cycle % LOW_RATE_EVERY == 0:
+            en = ph.enabled.tolist()
             for j in range(6):
-                bits = (0x40 if ph.enabled[j] else 0) | (0x10 if self.collision else 0)
-                out.append(pp.encode_motor_low(j + 1, 24.0, 38.0, 33.0, bits, abs(float(cur[j])) * 0.1))
+                bits = (0x40 if en[j] else 0) | (0x10 if self.collision else 0)
+                out.append(pp.encode_motor_low(j + 1, 24.0, 38.0, 33.0, bits, abs(cur[j]) * 0.1))
         return out
+
+    @staticmethod
+    def _end_pose_frames(q) -> list[can.Message]:
+        T = forward_kinematics(q, "flange")
+        R = T[:3, :3]
+        (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
+        pose = (*T[:3, 3].tolist(), math.atan2(r21, r22), math.asin(min(max(-r20, -1.0), 1.0)), math.atan2(r10, r00))
+        return pp.encode_end_pose(pose)
 
     def _emit(self, t: float) -> None:
         f = self.faults

@@ -47,6 +47,7 @@ class ArmPhysics:
         self._link_joint = {body[n]: j for j, n in enumerate(_ARM_LINKS)}  # body id -> joint index
         self._fingers = {body[n] for n in _FINGERS}
         self._robot = set(self._link_joint) | self._fingers | {body["base"]}
+        self._geom_robot = np.isin(m.geom_bodyid, sorted(self._robot))  # (ngeom,) geom belongs to the arm
         tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
         self._table_geom = tid if tid >= 0 else None
         self.enabled = np.zeros(6, bool)
@@ -163,9 +164,13 @@ class ArmPhysics:
         """A link touching the scene (or a finger pressing the table) harder than the joint's
         collision-protection level allows: level L in 1..8 trips at 40/L N; 0 = off."""
         m, d = self.model, self.data
+        if d.ncon == 0:
+            return False
+        con = d.contact
+        mixed = np.flatnonzero(self._geom_robot[con.geom1] != self._geom_robot[con.geom2])  # arm vs scene only
         f6 = np.zeros(6)
-        for i in range(d.ncon):
-            c = d.contact[i]
+        for i in mixed.tolist():
+            c = con[i]
             b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
             if (b1 in self._robot) == (b2 in self._robot):
                 continue  # self contact (the safety gate's job) or scene-scene

@@ -228,20 +228,24 @@ class PiperArm:
                               f"{self.connect_timeout:g} s: {who}; set the arm to follower (0x470 0xFC) and power-cycle it")
 
     # --- receive side --------------------------------------------------------------------------------
-    def _on_frame(self, m: can.Message) -> None:
+    def _on_frame(self, m: can.Message, t: float | None = None) -> None:
         if m.is_error_frame:
             self.error_frames += 1
             if m.arbitration_id & CAN_ERR_BUSOFF:
                 self._bus_off = True
             return
-        self._cache.update(pp.decode(m), m.arbitration_id, self.clock.now())
+        self._cache.update(pp.decode(m), m.arbitration_id, self.clock.now() if t is None else t)
 
     def _drain(self) -> None:
+        """Read every frame waiting on the bus (simulated clock: time stands still while draining, so
+        every frame of the batch gets the same arrival time)."""
         bus = self._bus
         if bus is None:
             return
+        t = self.clock.now()
+        on_frame = self._on_frame
         while (m := bus.recv(timeout=0.0)) is not None:
-            self._on_frame(m)
+            on_frame(m, t)
 
     def _rx_loop(self) -> None:
         while not self._rx_stop.is_set():

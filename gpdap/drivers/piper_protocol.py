@@ -29,6 +29,7 @@ checks that both read and write the same bytes. The driver itself decodes with `
 """
 from __future__ import annotations
 
+import copy
 import math
 import struct
 from dataclasses import dataclass
@@ -105,8 +106,26 @@ def _int(value: float, unit: float, kind: str, name: str, lo: int | None = None,
     return n
 
 
+class Frame(can.Message):
+    """A ``can.Message`` with a cheap copy. python-can's ``virtual`` bus deep-copies every frame once
+    per receiver; ``Message.__deepcopy__`` routes its ``bytearray`` through the generic ``copy``
+    machinery (about half the cost of a virtual-bus send). This copy builds the same plain
+    ``can.Message`` field by field with its own ``bytearray``: what arrives is unchanged."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> can.Message:
+        ch = self.channel
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame,
+                           channel=ch if ch is None or isinstance(ch, (str, int)) else copy.deepcopy(ch, memo),
+                           dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                           bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
+
+
 def _msg(arbitration_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, dlc=8)
+    return Frame(arbitration_id=arbitration_id, data=data, is_extended_id=False, dlc=8)
 
 
 # =================================================================================================
