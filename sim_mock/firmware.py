@@ -31,6 +31,13 @@ vcan) can drive it. With ``realtime=False`` the mock attaches to a :class:`SimCl
 (``mock.clock``; pass it to ``PiperArm(..., clock=mock.clock)``): each ``clock.sleep_until(t)`` runs
 the firmware cycles up to ``t`` -- commands in, physics, feedback out -- with no thread at all.
 In real-time mode hold ``mock.lock`` while reading ``mock.world`` from another thread (rendering).
+
+``slow_every=N`` (simulated clock only; 1 = the real rates, the default) sends the end pose
+(0x2A2-0x2A4) and the per-motor high-rate frames (0x251-0x256) only every Nth cycle (200/N Hz); all
+other groups keep their real rates. python-can's virtual bus costs ~40 us per frame, and these nine
+frames are about half of each cycle's feedback; mock trials (``gpdap.trial_backends.MOCK_SLOW_EVERY``)
+use N = 5 because nothing in a trial reads them. A real-time mock refuses N > 1: any client may rely
+on the real rates there.
 """
 from __future__ import annotations
 
