@@ -11,7 +11,12 @@ Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
     approach planner would) is executed and must lift the box; random box sizes/poses that the
     reset module deems reachable. Also printed: how often the very first grasp was that one;
   * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm) from a
-    view where the target is >= 80 % visible.
+    view where the target is >= 80 % visible, skipping also the grasps whose arm (pre-grasp and
+    grasp configurations) would hit the seen scene: the cloud outside that box, as 1 cm cubes in
+    a CollisionChecker. Outcome codes: lifted / dropped / missed / collision (grasp-and-lift),
+    ik_failed (no grasp on the target reachable), arm_collides (reachable ones all blocked),
+    no_grasp, no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
+    The ground-truth reference (``sim_mock.graspability``) is printed beside it, never used.
 
 Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--speed-only]``.
 Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is

@@ -16,13 +16,16 @@ Pipeline, in the camera frame (points in metres):
    the two contact patches; each patch's quality is how far its normals sit inside the friction
    cone (half-angle atan(mu)) around the closing axis, mapped to [0, 1]; the score is the
    geometric mean of both sides times a contact-support factor;
-5. variants with the approach turned about the closing axis (``tilts``: same contacts, more
-   ways for the arm to reach), scores scaled down by up to ``view_weight`` the further the
-   approach is from the camera's line of sight (the wrist reached the camera's viewpoint);
+5. near-duplicate contact grasps (neighbouring seeds re-centre onto the same one) are merged and
+   the best ``max_contacts`` kept; each gets variants with the approach turned about the closing
+   axis (``tilts``, 0 to +-70 deg in 10 deg steps: same contacts, more ways for the arm to
+   reach; at the edge of the workspace only a few pitches do), scores scaled down by up to
+   ``view_weight`` the further the approach is from the camera's line of sight;
 6. a model-free collision filter, best candidates first: no cloud point inside either finger
    or the palm (PiPER geometry from ``gpdap.kinematics.model``), and no finger or palm corner
    below the support plane (the table is solid, though only its surface is seen); then NMS
-   (symmetric about the approach) and the best ``max_grasps``, sorted by score.
+   (symmetric about the approach; its 8 deg rotation threshold is below the tilt step, so the
+   tilted variants survive) and the best ``max_grasps``, sorted by score.
 
 Pass the table plane with ``detect(..., support=plane_in_camera(T_base_cam))`` when the cloud
 was cropped above the table, so the filter still keeps the fingers out of it.
@@ -64,7 +67,7 @@ class AntipodalConfig:
     min_points: int = 6  # points between the pads
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
-    nms_translation: float = 0.02  # [m]
+    nms_translation: float = 0.01  # [m] (grasp centres 1 cm apart: at the workspace edge 1 cm decides reach)
     nms_rotation: float = np.deg2rad(8.0)  # [rad] (below the tilt step, so tilted variants survive)
     max_grasps: int = 200
     dedup_translation: float = 0.006  # [m] candidates in one cell of this size
@@ -72,7 +75,7 @@ class AntipodalConfig:
     max_contacts: int = 200  # contact grasps (before tilting) kept after de-duplication, best first
     max_collision_checks: int = 1200  # at most this many candidates reach the collision filter,
     collision_batch: int = 64  # best first, in batches of this size,
-    min_free: int = 100  # until this many are collision-free
+    min_free: int = 80  # until this many are collision-free
     seed: int = 0
 
     def __post_init__(self):
