@@ -49,7 +49,3 @@ class DriverOperationError(DriverError):
 
 class DriverTimeoutError(DriverError, TimeoutError):
     """A device did not answer in time."""
-
-
-class NotBuiltError(GpdapError):
-    """A command that exists in the design but is not built yet."""
