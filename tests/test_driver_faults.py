@@ -3,7 +3,7 @@ typed one-line error names the cause, and no joint target is sent after it."""
 from __future__ import annotations
 
 import _thread
-import gc
+import signal
 import threading
 import time
 import uuid
@@ -148,17 +148,16 @@ def test_ctrl_c_during_a_realtime_stream_stops_the_arm():
         try:
             arm.enable()
             traj = np.tile(arm.state.q, (1000, 1))  # 5 s of holding: Ctrl-C lands well inside it
-            # Collect earlier tests' garbage now: a KeyboardInterrupt that lands inside a finalizer
-            # (e.g. a dropped World freeing its GL context) is swallowed by Python, not raised here.
-            gc.collect()
-            gc.disable()
+            # interrupt_main() does nothing while SIGINT is ignored, as it is for a job started in the
+            # background by a non-interactive shell: install Python's own handler for this test.
+            old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
             try:
                 timer = threading.Timer(0.25, _thread.interrupt_main)
                 timer.start()
                 with pytest.raises(KeyboardInterrupt):
                     arm.stream(traj)
             finally:
-                gc.enable()
+                signal.signal(signal.SIGINT, old_handler)
             time.sleep(0.1)
             assert mock.estop and mock.arm_status() == 1
             n_joint, t_stop, late = after(mock, 0.0)
