@@ -18,7 +18,8 @@ Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
     no_grasp, no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
     The ground-truth reference (``sim_mock.graspability``) is printed beside it, never used.
 
-Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--speed-only]``.
+Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--seed 0] [--speed-only]``
+(``--seed k`` draws other boxes, views and scenes: a check that the figures are not tuned to one set).
 Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is
 printed with the figures because the wall times depend on it.
 """
@@ -294,10 +295,11 @@ def bench_isolated(n, seed=0):
         ranks.append(rank)
         world.close()
     _summary(f"isolated box, {n} random sizes/poses", outcomes, ranks)
-    pipe.report()
+    if pipe is not None:
+        pipe.report()
 
 
-def bench_scenes(n, level="medium", seed=0):
+def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     """``level`` scenes from the reset module; a view with the target >= 80 % visible; the cloud
     within 20 cm of the target's centre (the ROI a target-driven system looks at, with room for the
     gripper's collision check); grasps whose centre is inside the target box (+1 cm)."""
@@ -307,7 +309,7 @@ def bench_scenes(n, level="medium", seed=0):
     rng = np.random.default_rng(seed)
     pipe, outcomes, ranks, feasible = None, [], [], 0
     for i in range(n):
-        spec = generate_scene(level, seed=1000 + i)
+        spec = generate_scene(level, seed=first_scene + i)
         feasible += oracle_feasible(spec)
         world = World.from_scene(spec)
         pipe = pipe or MockPipeline(world.T_flange_cam)
@@ -328,7 +330,8 @@ def bench_scenes(n, level="medium", seed=0):
     _summary(f"{level} scenes, target >= 80 % visible, {n} scenes", outcomes, ranks)
     print(f"  reference: {feasible}/{n} scenes have any antipodal face grasp of the target that IK reaches "
           "(8 cm pre-grasp) with a collision-free arm (ground truth, coal checker)")
-    pipe.report()
+    if pipe is not None:
+        pipe.report()
 
 
 def _summary(title, outcomes, ranks):
@@ -344,13 +347,17 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--boxes", type=int, default=50, help="isolated-box trials")
     ap.add_argument("--scenes", type=int, default=20, help="medium-scene trials")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed set: boxes and views from this seed, scenes generate_scene(seed 1000 + 100 * seed + i)")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:
-        bench_isolated(args.boxes)
-        bench_scenes(args.scenes)
+        if args.boxes:
+            bench_isolated(args.boxes, seed=args.seed)
+        if args.scenes:
+            bench_scenes(args.scenes, seed=args.seed, first_scene=1000 + 100 * args.seed)
 
 
 if __name__ == "__main__":

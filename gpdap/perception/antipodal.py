@@ -52,9 +52,10 @@ class AntipodalConfig:
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing axes per seed: two voted directions, their perpendiculars, then evenly spread
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
-    # [rad] the approach turned about the closing axis (same contacts; variants for reach)
-    # (10 deg steps to 70 deg either way: at the edge of the workspace only a few pitches reach)
-    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0] + [s * k for k in range(10, 71, 10) for s in (-1.0, 1.0)]))
+    # [rad] the approach turned about the closing axis (same contacts; variants for reach), from
+    # the support's downward normal when there is one; 5 deg steps to 70 deg either way: at the
+    # edge of the workspace the pitches that reach and clear the neighbours span 5-15 deg
+    tilts: tuple[float, ...] = tuple(np.deg2rad([0.0] + [s * k for k in range(5, 71, 5) for s in (-1.0, 1.0)]))
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
@@ -67,15 +68,12 @@ class AntipodalConfig:
     min_points: int = 6  # points between the pads
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
-    nms_translation: float = 0.01  # [m] (grasp centres 1 cm apart: at the workspace edge 1 cm decides reach)
-    nms_rotation: float = np.deg2rad(8.0)  # [rad] (below the tilt step, so tilted variants survive)
-    max_grasps: int = 200
+    nms_translation: float = 0.01  # [m] contacts closer than this, with closing axes within
+    nms_rotation: float = np.deg2rad(8.0)  # [rad] this angle, give the same family of turned approaches
+    max_grasps: int = 400
     dedup_translation: float = 0.006  # [m] candidates in one cell of this size
     dedup_rotation: float = np.deg2rad(12.0)  # [rad] and of this angle (approach, closing) are one
-    max_contacts: int = 200  # contact grasps (before tilting) kept after de-duplication, best first
-    max_collision_checks: int = 1200  # at most this many candidates reach the collision filter,
-    collision_batch: int = 64  # best first, in batches of this size,
-    min_free: int = 80  # until this many are collision-free
+    max_contacts: int = 200  # contact grasps (before turning) kept after de-duplication, best first
     seed: int = 0
 
     def __post_init__(self):
@@ -154,16 +152,25 @@ def support_plane_mask(points: np.ndarray, rng: np.random.Generator, tol: float,
     off = -np.sum(nrm * tri[ok, 0], axis=1)
     sub = points[rng.choice(m, size=min(m, 1500), replace=False)]
     best = int(np.argmax(np.sum(np.abs(sub @ nrm.T + off) < tol, axis=0)))  # hypotheses scored on a subsample
-    dist = points @ nrm[best] + off[best]  # (M,)
+    n_, o_ = nrm[best], off[best]
+    for _ in range(2):  # least-squares refit on the inliers (the approach turns count from this normal)
+        inl = np.abs(points @ n_ + o_) < tol
+        if inl.sum() < 3:
+            return none
+        q = points[inl][:: max(1, int(inl.sum()) // 2000)]
+        cen = q.mean(axis=0)
+        n_ = np.linalg.svd(q - cen, full_matrices=False)[2][2]
+        o_ = -float(n_ @ cen)
+    dist = points @ n_ + o_  # (M,)
     inl = np.abs(dist) < tol
     if inl.sum() < 0.2 * m:
         return none
-    dcam = off[best]  # signed distance of the camera (origin) to the plane
+    dcam = o_  # signed distance of the camera (origin) to the plane
     others = dist[~inl]
     if others.size and np.mean(np.sign(others) == np.sign(dcam)) < 0.9:
         return none
     sgn = 1.0 if dcam > 0 else -1.0
-    return inl, (nrm[best] * sgn, off[best] * sgn)
+    return inl, (n_ * sgn, o_ * sgn)
 
 
 class AntipodalDetector:
@@ -186,8 +193,6 @@ class AntipodalDetector:
             return GraspGroup()
         P = voxel_downsample(pts, cfg.voxel_size)  # (M, 3)
         tree = cKDTree(P)
-        Pc = voxel_downsample(P, cfg.collision_voxel)  # coarser cloud for the collision filter
-        tree_c = cKDTree(Pc)
         if support is not None:
             n, o = np.asarray(support[0], dtype=np.float64), float(support[1])
             n, o = (n, o) if o > 0 else (-n, -o)  # positive on the camera's side
@@ -200,6 +205,10 @@ class AntipodalDetector:
         rest = np.flatnonzero(~plane)
         if rest.size < cfg.min_points:
             return GraspGroup()
+        # the collision filter's coarser cloud; the support's own points are left to the plane
+        # rule (fingers and palm above the plane), which is the stronger test
+        Pc = voxel_downsample(P if self._plane is None else P[rest], cfg.collision_voxel)
+        tree_c = cKDTree(Pc)
         # contacts come from the points off the support plane; collisions see every point
         normals, bvec = estimate_normals(P, tree, cfg.normal_k, rest)
         Q = P[rest]
@@ -261,31 +270,34 @@ class AntipodalDetector:
         if not parts:
             return GraspGroup()
         score, width, depth, a0, c, h, t = (np.concatenate(z) for z in zip(*parts))
-        # near-duplicates (neighbouring seeds re-centre onto the same grasp) share their collision
-        # status: merge them, then keep the best ``max_contacts`` contact grasps
+        # near-duplicates (neighbouring seeds re-centre onto the same grasp) are merged, the best
+        # ``max_contacts`` kept, then one family per contact centre and closing axis (NMS)
         keep = _dedup_parts(score, t, a0, c, cfg.dedup_translation, cfg.dedup_rotation)[: cfg.max_contacts]
-        score, width, depth, a0, c, h, t = score[keep], width[keep], depth[keep], a0[keep], c[keep], h[keep], t[keep]
+        keep = keep[_family_nms(t[keep], c[keep], cfg.nms_translation, cfg.nms_rotation)]
+        score, width, depth, a0, c, t = score[keep], width[keep], depth[keep], a0[keep], c[keep], t[keep]
         # GPG-style variants: the approach turned about the closing axis keeps the same contacts
-        # (ways for the arm to reach); approaches along the camera's line of sight are preferred
-        phi = np.asarray(cfg.tilts, dtype=np.float64)[None, :, None]  # (1, T, 1)
-        a_t = np.cos(phi) * a0[:, None] + np.sin(phi) * h[:, None]  # (B, T, 3)
-        h_t = np.cos(phi) * h[:, None] - np.sin(phi) * a0[:, None]
-        c_t = np.broadcast_to(c[:, None], a_t.shape)
-        ray = t / np.linalg.norm(t, axis=1, keepdims=True)  # camera -> grasp
-        view = np.clip(np.einsum("btk,bk->bt", a_t, ray), 0.0, 1.0)
-        nt = phi.shape[1]
-        g = GraspGroup.from_parts((score[:, None] * (1.0 - cfg.view_weight * (1.0 - view))).ravel(),
-                                  np.repeat(width, nt), np.stack([a_t, c_t, h_t], axis=3).reshape(-1, 3, 3),
-                                  np.repeat(t, nt, axis=0), heights=cfg.finger_height, depths=np.repeat(depth, nt))
-        # the collision filter, best candidates first, in batches until enough are free
-        g = g.sort()[: cfg.max_collision_checks]
-        free = np.zeros(len(g), dtype=bool)
-        for lo_i in range(0, len(g), cfg.collision_batch):
-            b = g[lo_i:lo_i + cfg.collision_batch]
-            free[lo_i:lo_i + len(b)] = self._collision_free(Pc, tree_c, b.rotations, b.translations, b.widths, b.depths)
-            if free.sum() >= cfg.min_free:
-                break
-        return g[free].nms(cfg.nms_translation, cfg.nms_rotation)[: cfg.max_grasps]
+        # (ways for the arm to reach). The turns are counted from the support's downward normal
+        # when there is one (pitches from the vertical), else from the contact's own approach
+        u = a0
+        if self._plane is not None:
+            down = -self._plane[0]
+            proj = down[None, :] - (c @ down)[:, None] * c
+            ok = np.linalg.norm(proj, axis=1) > 0.5  # the closing axis within 60 deg of the support
+            u = np.where(ok[:, None], proj / np.maximum(np.linalg.norm(proj, axis=1, keepdims=True), 1e-12), a0)
+        hu = np.cross(u, c)
+        phi = np.asarray(cfg.tilts, dtype=np.float64)
+        free = self._collision_free_turns(Pc, tree_c, u, c, hu, t, width, depth, phi)  # (F, T)
+        f, k = np.nonzero(free)
+        cp, sp = np.cos(phi)[k, None], np.sin(phi)[k, None]
+        a_t = cp * u[f] + sp * hu[f]
+        h_t = cp * hu[f] - sp * u[f]
+        # approaches along the camera's line of sight are preferred (what the fingers pass was seen)
+        ray = t[f] / np.linalg.norm(t[f], axis=1, keepdims=True)
+        view = np.clip(np.sum(a_t * ray, axis=1), 0.0, 1.0)
+        g = GraspGroup.from_parts(score[f] * (1.0 - cfg.view_weight * (1.0 - view)), width[f],
+                                  np.stack([a_t, c[f], h_t], axis=2), t[f], heights=cfg.finger_height,
+                                  depths=depth[f])
+        return g.sort()[: cfg.max_grasps]
 
     def _contacts(self, cd, yd, zd, ad, d):
         """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted)."""
@@ -351,6 +363,86 @@ class AntipodalDetector:
             corners = t[:, None, :] + np.einsum("cij,ckj->cki", R, np.stack([lx, ly, lz], axis=2))  # (C, 16, 3)
             free &= np.all(corners @ n + o > 0.002, axis=1)
         return free
+
+
+    def _collision_free_turns(self, P, tree, u, c, hu, t, width, depth, phi):
+        """(F, T) bool: for each contact family (reference approach ``u``, closing ``c``, ``hu`` =
+        u x c, centre ``t``; (F, 3) each) and each turn ``phi`` (T,) [rad] of the approach about
+        the closing axis, no point of ``P`` inside a finger or the palm (see :meth:`_collision_free`)
+        and, with a support plane, no finger or palm corner below it.
+
+        A turn about the closing axis through t keeps every gripper point at its distance from t,
+        so one ball of neighbours serves all turns; only the points that some turn can put inside
+        (by their offset along the closing axis and their distance from it) are rotated."""
+        cfg = self.config
+        F, T = len(t), len(phi)
+        if F == 0:
+            return np.zeros((0, T), dtype=bool)
+        eps = 0.001  # [m] points this close to a surface do not count
+        pa, pc, ph = cfg.palm_size
+        fh, ft = cfg.finger_height / 2, cfg.finger_thickness
+        root = depth - cfg.finger_length  # (F,) where the fingers meet the palm (< 0)
+        back = root - pa
+        hw = width / 2
+        r_finger = np.sqrt(np.maximum(root ** 2, depth ** 2) + fh ** 2)  # (F,) fingers' reach from t
+        r_palm = np.sqrt(back ** 2 + (ph / 2) ** 2 + (pc / 2) ** 2)  # (F,) the palm's
+        free = np.ones((F, T), dtype=bool)
+        cp, sp = np.cos(phi).astype(np.float32), np.sin(phi).astype(np.float32)
+        nn, valid = _padded_ball(tree, t, float(r_palm.max()))
+        if valid.any():
+            d = P[nn] - t[:, None, :]  # (F, K, 3)
+            y = np.abs(np.einsum("fkj,fj->fk", d, c))
+            x0 = np.einsum("fkj,fj->fk", d, u)
+            z0 = np.einsum("fkj,fj->fk", d, hu)
+            rho = np.hypot(x0, z0)
+            in_slab = (y > (hw + eps)[:, None]) & (y < (hw + ft)[:, None])
+            near = valid & ((in_slab & (rho < r_finger[:, None]))
+                            | ((y < pc / 2) & (rho > -root[:, None] - eps) & (rho < r_palm[:, None])))
+            fe, ke = np.nonzero(near)
+            if fe.size:
+                xe, ze = x0[fe, ke].astype(np.float32)[:, None], z0[fe, ke].astype(np.float32)[:, None]
+                x = xe * cp + ze * sp  # (E, T) along each turned approach
+                z = np.abs(ze * cp - xe * sp)  # along each turned height axis
+                rf, df, bf = root[fe, None], depth[fe, None], back[fe, None]
+                finger = in_slab[fe, ke][:, None] & (x > rf) & (x < df - eps) & (z < fh - eps)
+                palm = (y[fe, ke] < pc / 2)[:, None] & (x <= rf) & (x > bf) & (z < ph / 2)
+                ee, te = np.nonzero(finger | palm)
+                free.ravel()[fe[ee] * T + te] = False
+        if self._plane is not None:  # the support is solid: fingers and palm stay above it
+            n, o = self._plane
+            unit = np.array([[cy, cz] for cy in (-1.0, 1.0) for cz in (-1.0, 1.0)])  # (4, 2)
+            fy = (hw + ft)[:, None] * unit[None, :, 0]  # (F, 4)
+            fz = np.broadcast_to(fh * unit[None, :, 1], (F, 4))
+            py, pz = np.broadcast_to(pc / 2 * unit[:, 0], (F, 4)), np.broadcast_to(ph / 2 * unit[:, 1], (F, 4))
+            rep = lambda v: np.repeat(v[:, None], 4, 1)  # noqa: E731
+            lx = np.concatenate([rep(root), rep(depth), rep(back), rep(root)], 1)  # (F, 16): fingers, palm
+            ly = np.concatenate([fy, fy, py, py], 1)
+            lz = np.concatenate([fz, fz, pz, pz], 1)
+            nu, nh = u @ n, hu @ n  # (F,)
+            na = np.cos(phi)[None, :] * nu[:, None] + np.sin(phi)[None, :] * nh[:, None]  # n . turned approach
+            nz = np.cos(phi)[None, :] * nh[:, None] - np.sin(phi)[None, :] * nu[:, None]  # n . turned height
+            height = ((t @ n + o)[:, None, None] + lx[:, None, :] * na[:, :, None]
+                      + (ly * (c @ n)[:, None])[:, None, :] + lz[:, None, :] * nz[:, :, None])  # (F, T, 16)
+            free &= np.all(height > 0.002, axis=2)
+        return free
+
+
+def _family_nms(t: np.ndarray, c: np.ndarray, translation: float, angle: float) -> np.ndarray:
+    """Indices (into t, c given best first) of the contacts kept by greedy NMS on the centre
+    (within ``translation`` [m]) and the sign-free closing axis (within ``angle`` [rad]): such
+    contacts give the same family of approaches turned about the closing axis."""
+    n = len(t)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    d2 = np.sum((t[:, None, :] - t[None, :, :]) ** 2, axis=2)
+    near = (d2 <= translation ** 2) & (np.abs(c @ c.T) >= np.cos(angle))
+    suppressed = np.zeros(n, dtype=bool)
+    keep = []
+    for i in range(n):
+        if not suppressed[i]:
+            keep.append(i)
+            suppressed |= near[i]
+    return np.asarray(keep, dtype=np.int64)
 
 
 def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.ndarray:
