@@ -31,8 +31,8 @@ from scipy.spatial.transform import Rotation
 
 from gpdap.errors import ConfigError, DriverError, GpdapError, PolicyError, SafetyError
 from gpdap.kinematics import forward_kinematics
-from gpdap.kinematics.ik import KinematicsError, solve_ik
-from gpdap.kinematics.model import GRIPPER_STROKE
+from gpdap.kinematics.ik import POS_TOL, ROT_TOL, IKResult, KinematicsError, solve_ik
+from gpdap.kinematics.model import DH_A, DH_D, GRIPPER_STROKE, JOINT_LOWER, JOINT_UPPER, TCP_OFFSET
 from gpdap.policy.base import Action, SceneInfo, clip_action
 from gpdap.policy.observation import build_observation
 from gpdap.policy.spec import PolicySpec
@@ -177,6 +177,38 @@ def cloud_from_frame(frame, max_range: float) -> np.ndarray:
     return pts[(pts[:, 2] > 0) & (pts[:, 2] < max_range)]
 
 
+_SHOULDER_Z = float(DH_D[0])  # [m] the J2 axis crosses the base z axis this high
+_WRIST_BACK = float(DH_D[5])  # [m] flange origin -> wrist centre, back along the flange z axis
+_L_FOREARM = math.hypot(float(DH_A[3]), float(DH_D[3]))  # [m] elbow -> wrist centre
+_REACH = (abs(float(DH_A[2]) - _L_FOREARM), float(DH_A[2]) + _L_FOREARM)  # [m] wrist centre from the shoulder
+# a pose IK could still call a success has its wrist centre within POS_TOL + (d6 + tcp) * ROT_TOL (~0.5 mm)
+# of the target's: beyond the reach by more than this margin, no joint vector succeeds
+REACH_MARGIN = max(0.002, 2.0 * (POS_TOL + (_WRIST_BACK + TCP_OFFSET) * ROT_TOL))  # [m]
+
+
+def reach_excess(T_base_tcp: np.ndarray, tcp_offset: float = TCP_OFFSET) -> float:
+    """How far [m] the wrist centre of a TCP pose lies outside the PiPER's reach from the shoulder
+    (negative inside), ignoring the joint limits: a few float operations, no IK."""
+    T = np.asarray(T_base_tcp, float)
+    w = T[:3, 3] - (tcp_offset + _WRIST_BACK) * T[:3, 2]  # (3,) wrist centre [m] base
+    rho = math.sqrt(w[0] * w[0] + w[1] * w[1] + (w[2] - _SHOULDER_Z) ** 2)
+    return max(rho - _REACH[1], _REACH[0] - rho)
+
+
+def ik_in_reach(T_base_tcp, q_seed, **kwargs) -> IKResult:
+    """:func:`~gpdap.kinematics.ik.solve_ik`, with a cheap test first: a TCP pose whose wrist centre lies
+    farther from the shoulder than the arm reaches (by more than ``REACH_MARGIN``) fails at once, where
+    ``solve_ik`` would spend its DLS iterations and random restarts to fail (the feasibility searches
+    below try many such poses). Same ``success`` as ``solve_ik``; on that early failure ``q`` is the seed
+    (clipped to the limits), ``position_error`` a lower bound of the true one and ``iterations`` 0."""
+    excess = reach_excess(T_base_tcp)
+    if excess > REACH_MARGIN:
+        q = np.clip(np.asarray(q_seed, float).reshape(-1), JOINT_LOWER, JOINT_UPPER)
+        return IKResult(q=q, success=False, position_error=float(excess - REACH_MARGIN / 2),
+                        rotation_error=float("nan"), iterations=0)
+    return solve_ik(T_base_tcp, q_seed, **kwargs)
+
+
 TILTS = np.deg2rad([0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0])  # [rad] about the grasp's closing axis
 
 
@@ -208,10 +240,10 @@ def grasp_choices(fused, roi, q, collision, n: int, pregrasp: float, restarts: i
                     continue
                 T_g = grasp_to_tcp_pose(Ri, t, d)
                 T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
-                r_pre = solve_ik(T_pre, q, restarts=restarts)
+                r_pre = ik_in_reach(T_pre, q, restarts=restarts)
                 if not r_pre.success or (collision is not None and collision.check(r_pre.q).colliding):
                     continue
-                r_g = solve_ik(T_g, r_pre.q, restarts=0)
+                r_g = ik_in_reach(T_g, r_pre.q, restarts=0)
                 gc = grasp_collision if grasp_collision is not None else collision
                 if not r_g.success or (gc is not None and gc.check(r_g.q, w).colliding):
                     continue
@@ -467,21 +499,21 @@ class _Runner:
         for s in np.arange(0.02, max(0.0, L - stop) + 1e-9, 0.02):
             T = T0.copy()
             T[:3, 3] += d / L * s
-            r = solve_ik(T, qq, restarts=0)
+            r = ik_in_reach(T, qq, restarts=0)
             if not r.success or checker.check(r.q).colliding:
                 break
             qq, best = r.q, T
         if best is not None:
             goals.append(best)
         for T in goals:
-            r = solve_ik(T, q, restarts=1)
+            r = ik_in_reach(T, q, restarts=1)
             if not r.success or checker.check(r.q).colliding:
                 continue
             legs = [self._joint_plan(r.q, checker)]
             if legs[0] is None:  # over the obstacles: via a pose 10 cm higher
                 T_via = T.copy()
                 T_via[2, 3] += 0.10
-                rv = solve_ik(T_via, q, restarts=0)
+                rv = ik_in_reach(T_via, q, restarts=0)
                 if not rv.success:
                     continue
                 legs = [self._joint_plan(rv.q, checker)]

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gpdap.kinematics.ik import solve_ik
 from gpdap.kinematics.model import TCP_OFFSET
 from gpdap.policy.base import Action, Observation, SceneInfo
+from gpdap.trial import ik_in_reach  # solve_ik with a cheap out-of-reach test first
 
 D405_RANGE = (0.07, 0.50)  # [m] depth the mock (and a D405) returns
 
@@ -100,7 +100,7 @@ class ScanPolicy:
             cam = ctr + r * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
             for roll in c.rolls:
                 T_goal = look_at(cam, ctr, roll) @ np.linalg.inv(T_tc)
-                res = solve_ik(T_goal, q, restarts=1)
+                res = ik_in_reach(T_goal, q, restarts=1)
                 if res.success and scene_info_collision_free(scene_info, res.q):
                     self.views.append(T_goal)
                     q = res.q
@@ -181,7 +181,7 @@ class NBVPolicy:
                         continue
                     for roll in c.rolls:
                         T_goal = look_at(cam, ctr, roll) @ np.linalg.inv(self.T_tc)
-                        res = solve_ik(T_goal, q_seed, restarts=0, max_iters=15)
+                        res = ik_in_reach(T_goal, q_seed, restarts=0, max_iters=15)
                         if res.success and scene_info_collision_free(self.info, res.q):
                             self.candidates.append((T_goal, cam, res.q))
                             break
@@ -195,7 +195,7 @@ class NBVPolicy:
             T = np.eye(4)
             T[:3, :3] = Rotation.from_rotvec(s * dR).as_matrix() @ R0
             T[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
-            r = solve_ik(T, q, restarts=0, max_iters=15)
+            r = ik_in_reach(T, q, restarts=0, max_iters=15)
             if not r.success or np.abs(r.q - q).max() > 1.0 or not scene_info_collision_free(self.info, r.q):
                 return False
             q = r.q
