@@ -1,8 +1,9 @@
 """CAN figures for the README: protocol throughput (gpdap vs piper-sdk, same frames, one run) and
 real-time 200 Hz streaming over the python-can virtual bus to the mock.
 
-    .venv/bin/python benchmarks/can.py              # 30 s of streaming
-    .venv/bin/python benchmarks/can.py --seconds 5  # quicker
+    .venv/bin/python benchmarks/can.py                    # 30 s of streaming, SCHED_FIFO 80 when permitted
+    .venv/bin/python benchmarks/can.py --seconds 5        # quicker
+    .venv/bin/python benchmarks/can.py --rt-priority 0    # normal scheduling (the driver's default)
 
 1. Encode + decode of the same frames: a joint command (0x155-0x157) and one 5 ms cycle of arm
    feedback (status, end pose, joints, gripper, 6 fast motor frames, 1.2 slow ones), by
@@ -13,6 +14,16 @@ real-time 200 Hz streaming over the python-can virtual bus to the mock.
    reset, re-enabled and the stream goes on, so the figures cover the whole time); then latency:
    steps of 0.5 deg on J6 from rest, time from sending the step to the first joint feedback that
    shows the joint moving (>= 0.05 deg), and send-to-next-joint-frame during the stream.
+   ``--rt-priority P`` (default 80; 0 = off) runs the stream thread at SCHED_FIFO P, the driver's
+   receive thread at P-1 and the mock's firmware thread at P-10 (``PiperConfig.rt_priority``,
+   ``MockPiper(rt_priority=)``); a refusal is printed and the run goes on at normal priority.
+   After setup the benchmark collects garbage once and ``gc.freeze()``s what is left (the
+   interpreter's, numpy's and MuJoCo's long-lived objects), so that the collector's passes during
+   the stream only walk what the stream itself allocates.
+   The machine's floor, measured in the same run: a bare ``CycleTimer`` loop (no bus, no mock, no
+   other thread) at the same priority for ``--floor-seconds``, and the hypervisor's steal time
+   (``/proc/stat``) during the stream and during the floor -- time this virtual machine's CPUs were
+   not running at all, which no process inside it can make up for.
 3. The peer on the same bus: the SDK's ``JointCtrl`` + ``MotionCtrl_2`` in its demos' loop
    (``time.sleep(0.005)``) for a few seconds: achieved command rate.
 """
@@ -26,6 +37,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.getcwd()) != _HERE]
 
 import argparse  # noqa: E402
+import gc  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
@@ -137,7 +149,47 @@ def _recover(arm, mock, q) -> None:
     arm.wait(0.1)
 
 
-def streaming_figures(seconds: float, watchdog: float) -> None:
+def _steal_s() -> float:
+    """Seconds of hypervisor steal summed over all CPUs so far (/proc/stat; nan where unavailable)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def _priority_granted(priority: int | None) -> str:
+    from gpdap.drivers.realtime import restore, set_fifo
+
+    if priority is None:
+        return "normal scheduling"
+    prev = set_fifo(priority, what="benchmark probe")
+    restore(prev)
+    return f"SCHED_FIFO {priority}" if prev is not None else f"SCHED_FIFO {priority} REFUSED: normal scheduling"
+
+
+def floor_figures(seconds: float, priority: int | None) -> None:
+    from gpdap.drivers.clock import RealClock
+    from gpdap.drivers.cycle_timer import CycleTimer
+    from gpdap.drivers.realtime import restore, set_fifo
+
+    prev = set_fifo(priority, what="floor loop")
+    timer = CycleTimer(0.005, RealClock(), name="floor")
+    s0 = _steal_s()
+    try:
+        for _ in range(round(seconds / 0.005)):
+            timer.wait()
+    finally:
+        restore(prev)
+    st = timer.stats()
+    print(f"machine floor, a bare CycleTimer loop alone ({_priority_granted(priority)}, {seconds:.0f} s): period jitter "
+          f"p50 {st.jitter_p50 * 1e3:.3f} ms, p99 {st.jitter_p99 * 1e3:.3f} ms, max {st.jitter_max * 1e3:.3f} ms; "
+          f"{st.missed} missed cycles; hypervisor steal {(_steal_s() - s0) / seconds * 100:.1f} % of one CPU; "
+          f"load average {os.getloadavg()[0]:.1f}")
+
+
+def streaming_figures(seconds: float, watchdog: float, priority: int | None) -> None:
     from gpdap.drivers.piper import PiperArm, PiperConfig
     from gpdap.errors import DriverError
     from gpdap.kinematics.model import READY_Q
@@ -145,14 +197,18 @@ def streaming_figures(seconds: float, watchdog: float) -> None:
 
     ch = f"bench-{uuid.uuid4().hex[:6]}"
     print(f"\n== streaming: PiperArm.stream at 200 Hz for {seconds:.0f} s wall, real-time mock on the virtual bus "
-          f"(same process), watchdog {watchdog * 1e3:.0f} ms; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores ==")
-    with MockPiper(ch, realtime=True, enabled=True) as mock:
+          f"(same process), watchdog {watchdog * 1e3:.0f} ms, {_priority_granted(priority)}; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores ==")
+    mock_priority = None if priority is None else max(1, priority - 10)
+    with MockPiper(ch, realtime=True, enabled=True, rt_priority=mock_priority) as mock:
         mock.reset(READY_Q)
-        with PiperArm(ch, "virtual", config=PiperConfig(watchdog=watchdog)) as arm:
+        with PiperArm(ch, "virtual", config=PiperConfig(watchdog=watchdog, rt_priority=priority)) as arm:
             arm.enable()
             arm.wait(0.2)
+            gc.collect()
+            gc.freeze()
             periods, nxt, errs, trips, sent, missed = [], [], [], [], 0, 0
+            s0 = _steal_s()
             t0 = time.monotonic()
             while (left := seconds - (time.monotonic() - t0)) > 0.5:
                 try:
@@ -169,11 +225,14 @@ def streaming_figures(seconds: float, watchdog: float) -> None:
                 if not res.completed:
                     _recover(arm, mock, READY_Q)
             wall = time.monotonic() - t0
+            steal = (_steal_s() - s0) / wall * 100
+            gc.unfreeze()
             jit = np.abs(np.asarray(periods) - 0.005)
             rate = len(periods) / float(np.sum(periods))  # while streaming (recoveries after trips excluded)
             print(f"{sent} cycles in {wall:.1f} s, {rate:.1f} Hz achieved while streaming; period jitter p50 {np.percentile(jit, 50) * 1e3:.3f} ms, "
                   f"p99 {np.percentile(jit, 99) * 1e3:.3f} ms, max {jit.max() * 1e3:.3f} ms; {missed} missed cycles; "
-                  f"{len(trips)} watchdog trips")
+                  f"{len(trips)} watchdog trips; hypervisor steal {steal:.1f} % of one CPU; load average "
+                  f"{os.getloadavg()[0]:.1f}")
             for t in trips:
                 print(f"  trip {t}")
             print(f"max tracking error {np.rad2deg(max(errs)):.3f} deg; send-to-next-joint-frame p50 "
@@ -236,14 +295,20 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0, help="wall time of the 200 Hz stream [s]")
     ap.add_argument("--sdk-seconds", type=float, default=5.0, help="wall time of the SDK peer loop [s]")
     ap.add_argument("--watchdog", type=float, default=0.05, help="driver watchdog [s] (the default is the real setting)")
+    ap.add_argument("--rt-priority", type=int, default=80,
+                    help="SCHED_FIFO priority of the stream thread (receive thread -1, mock -10); 0 = normal scheduling")
+    ap.add_argument("--floor-seconds", type=float, default=10.0, help="wall time of the bare timer loop [s]; 0 = skip")
     args = ap.parse_args()
+    priority = args.rt_priority or None
     # the mock, the driver's receive thread and its 200 Hz loop share one interpreter here: hand the
     # GIL over every 0.5 ms instead of 5 ms (a real arm is another machine; gpdap itself leaves this alone)
     sys.setswitchinterval(0.0005)
     logging.getLogger("gpdap.drivers.cycle_timer").setLevel(logging.ERROR)  # overruns are in the summary
     logging.getLogger("sim_mock.firmware").setLevel(logging.ERROR)
     protocol_figures()
-    streaming_figures(args.seconds, args.watchdog)
+    streaming_figures(args.seconds, args.watchdog, priority)
+    if args.floor_seconds > 0:
+        floor_figures(args.floor_seconds, priority)
     sdk_peer_figures(args.sdk_seconds)
 
 

@@ -52,6 +52,7 @@ import numpy as np
 
 from gpdap.drivers import piper_protocol as pp
 from gpdap.drivers.clock import RealClock, SimClock
+from gpdap.drivers.realtime import check_priority, set_fifo
 from gpdap.kinematics.fk import forward_kinematics
 from gpdap.kinematics.model import GRIPPER_STROKE, JOINT_LOWER, JOINT_MAX_VELOCITY, JOINT_UPPER
 from sim_mock.firmware_physics import CYCLE, ArmPhysics
@@ -86,7 +87,7 @@ class MockPiper:
 
     def __init__(self, channel: str = "gpdap-mock", interface: str = "virtual", realtime: bool = True, world=None, *,
                  clock: SimClock | None = None, seed: int = 0, collision_level: int = 4, enabled: bool = False,
-                 slow_every: int = 1):
+                 slow_every: int = 1, rt_priority: int | None = None):
         if world is None:
             from sim_mock.world import World
 
@@ -100,11 +101,16 @@ class MockPiper:
             raise ValueError("slow_every > 1 (end pose / per-motor high-rate feedback below 200 Hz) is for the "
                              "simulated clock only: a real-time mock keeps the real rates any client may rely on")
         self.slow_every = slow_every
+        self.rt_priority = check_priority(rt_priority)
         if self.realtime:
             if clock is not None:
                 raise ValueError("a real-time mock runs on wall-clock time; pass clock only with realtime=False")
-            self.clock = RealClock()
+            # no busy-wait at the end of the firmware's sleep: nothing needs its wake-up to the
+            # microsecond, and spinning would hold the interpreter lock an in-process driver needs
+            self.clock = RealClock(spin_s=0.0)
         else:
+            if rt_priority is not None:
+                raise ValueError("rt_priority is for a real-time mock (realtime=True): the simulated clock has no thread")
             self.clock = clock if clock is not None else SimClock()
         self.faults = MockFaults()
         self.lock = getattr(world, "lock", None) or threading.RLock()  # the World's own lock when it has one
@@ -192,6 +198,7 @@ class MockPiper:
     def _run(self) -> None:
         """Real-time loop: sleep until the next 5 ms slot, then run every cycle that is due (after a
         stall the missed cycles run back to back, so the feedback rate holds on average)."""
+        set_fifo(self.rt_priority, what="MockPiper firmware thread")  # None: normal scheduling
         clock = self.clock
         while self._running:
             clock.sleep_until(self._t_next)

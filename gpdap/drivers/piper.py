@@ -25,7 +25,9 @@ reads every frame waiting on its bus -- the same frames, decoded by the same cod
 from __future__ import annotations
 
 import logging
+import math
 import threading
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -37,6 +39,7 @@ from gpdap.drivers.can_link import PIPER_BITRATE, can_interfaces, link_info
 from gpdap.drivers.clock import Clock, RealClock
 from gpdap.drivers.cycle_timer import CycleStats, CycleTimer
 from gpdap.drivers.piper_state import ArmState, FeedbackCache
+from gpdap.drivers.realtime import check_priority, restore, set_fifo
 from gpdap.errors import (ConfigError, DriverError, DriverInitError, DriverOperationError, DriverTimeoutError,
                           SafetyError)
 from gpdap.kinematics.safety import SafetyGate
@@ -44,6 +47,7 @@ from gpdap.kinematics.safety import SafetyGate
 log = logging.getLogger(__name__)
 INTERFACES = ("socketcan", "slcan", "virtual")  # tested; any other python-can interface name is passed through
 CAN_ERR_BUSOFF = 0x040
+JOINT_FB_FIRST = pp.ID_JOINTS[0]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,6 +60,15 @@ class PiperConfig:
     speed_percent: int = 100  # 0x151 B2 while streaming; the planner's limits are what slow motions down
     gripper_effort: float = 1.0  # [N*m] default gripper effort, 0..5
     firmware_timeout: float = 0.2  # [s] wait for the 0x4AF answer at connect (not an error when missing)
+    # Real clock only: where the command slots fall in the arm's 5 ms feedback cycle, as a fraction
+    # of the stream period after the newest joint feedback (0.5 = midway between two feedback bursts,
+    # when the receive thread is idle and the stream thread never waits for the interpreter lock
+    # behind it). None: the first slot is "now". Costs at most one period before the first target.
+    stream_phase: float | None = 0.5
+    # SCHED_FIFO priority (1..99) for the stream thread while stream() runs and for the receive
+    # thread (one below); None = normal scheduling. Opt-in: needs CAP_SYS_NICE or an rtprio limit; a
+    # refusal logs one warning and streaming goes on at normal priority (gpdap.drivers.realtime).
+    rt_priority: int | None = None
 
     def __post_init__(self):
         for name in ("watchdog", "enable_timeout", "enable_retry", "firmware_timeout"):
@@ -65,6 +78,9 @@ class PiperConfig:
             raise ConfigError(f"speed_percent must be in 1..100, got {self.speed_percent}")
         if not 0 <= self.gripper_effort <= 5:
             raise ConfigError(f"gripper_effort must be in 0..5 N*m, got {self.gripper_effort}")
+        if self.stream_phase is not None and not 0 <= self.stream_phase < 1:
+            raise ConfigError(f"stream_phase must be in [0, 1) (a fraction of the period) or None, got {self.stream_phase}")
+        check_priority(self.rt_priority)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,6 +150,7 @@ class PiperArm:
         self._rx_error: Exception | None = None
         self._cache = FeedbackCache()
         self._bus_off = False
+        self._t_joint_stamp = float("nan")
         self.error_frames = 0
 
     # --- lifecycle ---------------------------------------------------------------------------------
@@ -234,6 +251,8 @@ class PiperArm:
             if m.arbitration_id & CAN_ERR_BUSOFF:
                 self._bus_off = True
             return
+        if m.arbitration_id == JOINT_FB_FIRST:
+            self._t_joint_stamp = m.timestamp  # the interface's own stamp (for the stream's phase)
         self._cache.update(pp.decode(m), m.arbitration_id, self.clock.now() if t is None else t)
 
     def _drain(self) -> None:
@@ -248,6 +267,8 @@ class PiperArm:
             on_frame(m, t)
 
     def _rx_loop(self) -> None:
+        p = self.config.rt_priority
+        set_fifo(None if p is None else max(1, p - 1), what="PiperArm receive thread")  # ends with the thread
         while not self._rx_stop.is_set():
             try:
                 m = self._bus.recv(timeout=0.05)
@@ -417,8 +438,9 @@ class PiperArm:
         except (DriverError, SafetyError) as e:
             e.result = result(False, str(e))
             raise
+        rt_prev = set_fifo(self.config.rt_priority, what="PiperArm.stream thread") if not self.clock.simulated else None
         try:
-            timer.start()
+            timer.start(self._first_slot(dt))
             for k in range(N):  # noqa: B007 -- k is read by result()
                 timer.wait()
                 now = self.clock.now()
@@ -444,7 +466,29 @@ class PiperArm:
         except BaseException:
             self._safe_stop()
             raise
+        finally:
+            restore(rt_prev)
         return result(True)
+
+    def _first_slot(self, dt: float) -> float | None:
+        """Anchor of the stream's fixed grid: ``stream_phase`` periods after the newest joint
+        feedback, the first such instant from now on (None = now; always None on a simulated clock).
+
+        The feedback's time is the interface's receive stamp of the newest 0x2A5 (socketcan: the
+        kernel's; virtual: the sender's), which does not move with how long this process took to
+        read it, when that stamp is on the wall clock; otherwise its arrival in the receive thread."""
+        phase = self.config.stream_phase
+        if phase is None or self.clock.simulated:
+            return None
+        now = self.clock.now()
+        t_fb = float(np.max(self._cache.t_joint3))
+        stamp = self._t_joint_stamp - (time.time() - time.monotonic())  # wall-clock stamp -> monotonic
+        if now - 0.1 <= stamp <= now + 1e-3:  # plausible: a recent stamp on the wall clock
+            t_fb = stamp
+        if not math.isfinite(t_fb):
+            return None
+        t0 = t_fb + phase * dt
+        return t0 + max(0, math.ceil((now - t0) / dt)) * dt
 
 
 __all__ = ["PiperArm", "PiperConfig", "StreamResult", "ArmState", "INTERFACES"]
