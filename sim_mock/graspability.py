@@ -10,7 +10,12 @@ centre of the top face (:func:`gpdap.perception.grasps.grasp_to_tcp_pose`, depth
   at the pre-grasp's solution (the closed form of :func:`gpdap.kinematics.ik.analytic_candidates`
   must exist, then :func:`gpdap.kinematics.solve_ik` without random restarts), and
 * the arm at both configurations, gripper open to the box side + 36 mm (at most the stroke), is
-  free of self, table and obstacle collision (:class:`gpdap.kinematics.collision.CollisionChecker`).
+  free of self, table and obstacle collision (:class:`gpdap.kinematics.collision.CollisionChecker`,
+  the wrist D405's housing at the nominal mount included, as the safety gate has it), and at the
+  pre-grasp it also keeps ``pregrasp_margin`` [m] from every obstacle: the trial's grasp executor
+  plans with obstacles grown by 1.5 cm (``gpdap.trial_backends.planning_checker``), so a grasp
+  whose pre-grasp is closer than that is one the trial would never try (``sim_mock.reset`` passes
+  ``ResetConfig.grasp_margin``, 0.015 m).
 
 Only the straight-line end points are checked (not the path); the target box itself is not an
 obstacle. The IK and the self/table part depend only on the target, so :class:`TargetGrasps`
@@ -34,12 +39,14 @@ from gpdap.kinematics import READY_Q, solve_ik
 from gpdap.kinematics.collision import CollisionChecker, _box, _capsule  # the checker's own shapes
 from gpdap.kinematics.fk import link_poses
 from gpdap.kinematics.ik import analytic_candidates
-from gpdap.kinematics.model import GRIPPER_STROKE, Capsule, default_model, finger_boxes, link_shapes
+from gpdap.kinematics.model import (GRIPPER_STROKE, NOMINAL_T_FLANGE_CAM, Capsule, default_model, finger_boxes,
+                                    link_shapes)
 from gpdap.perception.grasps import TIP_BEYOND_TCP
 
 TILTS_DEG = tuple(range(-70, 71, 10))
 STANDOFF = 0.08  # [m] pre-grasp distance along the approach
 DEPTH = 0.02  # [m] fingertips past the top face's centre
+PREGRASP_MARGIN = 0.015  # [m] the trial's planning inflation (gpdap.trial_backends.planning_checker)
 _BOUND_PAD = 0.005  # [m] extra slack on the sphere bound (it only decides what to check exactly)
 
 
@@ -107,7 +114,7 @@ def _arm_model():
     """The checker's shapes (link_shapes, then the two finger pads): per shape its link number
     (0 = base), coal geometry, placement in the link frame (4x4, fingers closed) and bounding
     spheres in the link frame; plus the shape index of every sphere (P,)."""
-    shapes = list(link_shapes()) + list(finger_boxes(0.0))
+    shapes = list(link_shapes(camera=NOMINAL_T_FLANGE_CAM)) + list(finger_boxes(0.0))
     links, geoms, Ms, sph, owner = [], [], [], [], []
     for k, s in enumerate(shapes):
         g, M = _capsule(s) if isinstance(s, Capsule) else _box(s)
@@ -148,7 +155,9 @@ class TargetGrasps:
     free of one more box. ``poses`` (N, 4, 4) grasp TCP poses, ``pregrasp_poses`` (N, 4, 4),
     ``q_pregrasp`` / ``q_grasp`` (N, 6) [rad], ``widths`` (N,) [m] gripper opening checked."""
 
-    def __init__(self, target=None, *, tilts_deg=TILTS_DEG, q_seed=READY_Q, _arrays=None):
+    def __init__(self, target=None, *, tilts_deg=TILTS_DEG, q_seed=READY_Q, pregrasp_margin: float = 0.0,
+                 _arrays=None):
+        self.pregrasp_margin = float(pregrasp_margin)
         if _arrays is not None:
             self._a = _arrays
             return
@@ -196,35 +205,38 @@ class TargetGrasps:
         """(N,) bool: which grasps keep the arm clear of ``box`` at both configurations.
 
         The sphere bound picks the (configuration, shape) pairs that may touch; coal's signed
-        distance between that shape and the box decides (colliding below 0, as the checker)."""
+        distance between that shape and the box decides (colliding below 0, as the checker). At the
+        pre-grasp the box is grown by ``pregrasp_margin`` on every side first."""
         n = len(self)
         if n == 0:
             return np.zeros(0, dtype=bool)
         shape_T, sph = self._shapes()
         _, geoms, _, _, owner = _arm_model()
         c, h = np.asarray(box.center, dtype=float), 0.5 * np.asarray(box.size, dtype=float)
+        hs = np.stack([h + self.pregrasp_margin, h])  # (2, 3): pre-grasp grown, grasp exact
         cy, sy = np.cos(box.yaw), np.sin(box.yaw)
         R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         local = (sph[..., :3] - c) @ R  # (N, 2, P, 3) in the box frame
-        d = np.linalg.norm(np.maximum(np.abs(local) - h, 0.0), axis=-1)
+        d = np.linalg.norm(np.maximum(np.abs(local) - hs[None, :, None, :], 0.0), axis=-1)
         near_sph = d < sph[..., 3] + _BOUND_PAD  # (N, 2, P)
         free = np.ones(n, dtype=bool)
         if not near_sph.any():
             return free
         near = (near_sph.astype(np.uint8) @ (owner[:, None] == np.arange(len(geoms)))) > 0  # (N, 2, S)
-        g_box, tf_box = coal.Box(*(2.0 * h)), coal.Transform3s(R, c)
+        g_boxes, tf_box = [coal.Box(*(2.0 * hj)) for hj in hs], coal.Transform3s(R, c)
         req, res = coal.DistanceRequest(), coal.DistanceResult()
         for i, j, k in zip(*np.nonzero(near)):
             if not free[i]:
                 continue
             T = shape_T[i, j, k]
             res.clear()
-            if coal.distance(geoms[k], coal.Transform3s(T[:3, :3], T[:3, 3]), g_box, tf_box, req, res) < 0.0:
+            if coal.distance(geoms[k], coal.Transform3s(T[:3, :3], T[:3, 3]), g_boxes[j], tf_box, req, res) < 0.0:
                 free[i] = False
         return free
 
     def subset(self, mask) -> "TargetGrasps":
-        return TargetGrasps(_arrays={k: v[np.asarray(mask, dtype=bool)] for k, v in self._a.items()})
+        return TargetGrasps(pregrasp_margin=self.pregrasp_margin,
+                            _arrays={k: v[np.asarray(mask, dtype=bool)] for k, v in self._a.items()})
 
     def without(self, box) -> "TargetGrasps":
         """The grasps that also stay clear of ``box``."""
@@ -241,6 +253,6 @@ def feasible_grasps(target, obstacles=(), **kwargs) -> TargetGrasps:
     return g
 
 
-def oracle_feasible(spec, tilts_deg=TILTS_DEG) -> bool:
+def oracle_feasible(spec, tilts_deg=TILTS_DEG, pregrasp_margin: float = PREGRASP_MARGIN) -> bool:
     """Does the scene's target have any feasible face grasp among its obstacles (ground truth)?"""
-    return bool(feasible_grasps(spec.target, spec.obstacles, tilts_deg=tilts_deg))
+    return bool(feasible_grasps(spec.target, spec.obstacles, tilts_deg=tilts_deg, pregrasp_margin=pregrasp_margin))

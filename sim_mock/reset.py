@@ -29,12 +29,13 @@ within the robotic arm's workspace and avoided collisions with obstacles": the o
 target from the initial VIEW, they do not make it ungraspable). With it, for both placements:
 
 * before any obstacle the target needs ``target_min_grasps`` (3) feasible face grasps
-  (:mod:`sim_mock.graspability`: IK of the 8 cm pre-grasp and the grasp, arm free of self and
-  table collision); rule 1 then moves it inward along its bearing in ``graspable_step`` (1 cm)
+  (:mod:`sim_mock.graspability`: IK of the 8 cm pre-grasp and the grasp, arm and wrist camera free
+  of self and table collision); rule 1 then moves it inward along its bearing in ``graspable_step`` (1 cm)
   steps until it has them (no random draws, so scenes that had them are unchanged), ``"random"``
   draws another position;
-* an obstacle candidate that leaves the target no feasible grasp is rejected like an overlapping
-  one (the view-cone/corridor/area order of the attempts stays), so every scene has at least one.
+* an obstacle candidate that leaves the target no feasible grasp (the pre-grasp must also keep
+  ``grasp_margin``, 1.5 cm, from it: the clearance the trial's grasp executor plans with) is
+  rejected like an overlapping one (the view-cone/corridor/area order of the attempts stays), so every scene has at least one.
 
 The same rule for ``"random"`` keeps the ablation fair: both placements make only graspable scenes.
 Cost: a tall view-cone obstacle right in front of a target at the edge of reach usually blocks the
@@ -87,6 +88,7 @@ class ResetConfig:
     require_graspable: bool = True  # keep >= 1 feasible grasp of the target (sim_mock.graspability)
     target_min_grasps: int = 3  # feasible face grasps the target needs before any obstacle
     graspable_step: float = 0.01  # [m] the target moves inward along its bearing until it has them
+    grasp_margin: float = 0.015  # [m] pre-grasp clearance from obstacles (the trial plans with them grown by this)
 
     def __post_init__(self):
         if self.target_side[1] >= GRIPPER_STROKE:
@@ -214,7 +216,7 @@ def _place_target_farthest(rng, size, cfg: ResetConfig) -> tuple[SceneBox, Targe
         if not cfg.require_graspable:
             return box, None
         while r >= r_lo - 1e-9:  # inward (no random draws) until the target has enough grasps
-            grasps = TargetGrasps(box, q_seed=cfg.initial_q)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
             r -= cfg.graspable_step
@@ -231,7 +233,7 @@ def _place_target_random(rng, size, cfg: ResetConfig) -> tuple[SceneBox, TargetG
             box = SceneBox("target", c, size, yaw, TARGET_RGBA)
             if not cfg.require_graspable:
                 return box, None
-            grasps = TargetGrasps(box, q_seed=cfg.initial_q)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")

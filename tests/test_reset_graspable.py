@@ -92,3 +92,43 @@ def test_config_validation():
         ResetConfig(target_min_grasps=0)
     with pytest.raises(ConfigError, match="graspable_step"):
         ResetConfig(graspable_step=0.0)
+
+
+def test_pregrasp_margin_matches_a_checker_with_the_grown_box():
+    """With pregrasp_margin the pre-grasp is checked against the box grown on every side, the grasp
+    against the exact box -- what the trial's planner (grown 1.5 cm) and safety gate (exact) check."""
+    target = SceneBox("t", (0.52, -0.03, 0.03), (0.035, 0.04, 0.06), -0.2)
+    m = 0.015
+    g0, gm = TargetGrasps(target), TargetGrasps(target, pregrasp_margin=m)
+    rng = np.random.default_rng(3)
+    differ = 0
+    for _ in range(25):
+        size = np.array([*rng.uniform(0.04, 0.09, 2), rng.uniform(0.06, 0.16)])
+        xy = np.asarray(target.center[:2]) + rng.uniform(-0.15, 0.15, 2)
+        box = SceneBox("o", (*xy, size[2] / 2), tuple(size), rng.uniform(-np.pi, np.pi))
+        grown = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size + 2 * m, box.yaw)])
+        exact = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size, box.yaw)])
+        ref = np.array([not grown.check(qp, w).colliding and not exact.check(qg, w).colliding
+                        for qp, qg, w in zip(gm.q_pregrasp, gm.q_grasp, gm.widths)])
+        got = gm.free_of(box)
+        assert np.array_equal(got, ref)
+        assert not np.any(got & ~g0.free_of(box))  # the margin only ever removes grasps
+        differ += int(np.sum(got != g0.free_of(box)))
+    assert differ > 0  # the margin mattered for some boxes
+
+
+def test_reset_scenes_have_a_grasp_the_trial_planner_accepts():
+    """Every reset-module scene keeps a face grasp whose pre-grasp clears the trial's planning checker
+    (obstacles grown 1.5 cm, the wrist camera's housing) and whose grasp clears the safety gate."""
+    from gpdap.trial_backends import make_gate, planning_checker
+
+    for level in ("simple", "medium", "hard"):
+        for seed in range(3):
+            spec = generate_scene(level, seed)
+            scene = spec.to_dict()
+            planner = planning_checker(scene, T_flange_cam=np.asarray(spec.T_flange_cam))
+            gate = make_gate(scene).collision
+            g = feasible_grasps(spec.target, spec.obstacles, pregrasp_margin=0.015)
+            ok = [not planner.check(qp).colliding and not gate.check(qg, w).colliding
+                  for qp, qg, w in zip(g.q_pregrasp, g.q_grasp, g.widths)]
+            assert any(ok), (level, seed, len(g))
