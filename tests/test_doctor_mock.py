@@ -69,7 +69,8 @@ def test_mock_arm_command_serves_a_driver(capsys):
     ch = f"cli-{uuid.uuid4().hex[:8]}"
     result = {}
     t = threading.Thread(target=lambda: result.setdefault("rc", main(
-        ["mock-arm", "--interface", "virtual", "--channel", ch, "--duration", "3", "--status-every", "0.5"])))
+        ["mock-arm", "--interface", "virtual", "--channel", ch, "--duration", "3", "--status-every", "0.5",
+         "--rt-priority", "5"])))
     t.start()
     try:
         time.sleep(0.3)

@@ -25,14 +25,18 @@ from gpdap.drivers.piper import INTERFACES
               help="stop after this many seconds [default: run until Ctrl-C]")
 @click.option("--status-every", type=click.FloatRange(min=0.1), default=1.0, show_default=True,
               help="seconds between status lines")
-def command(interface, channel, enabled, collision_level, duration, status_every):
+@click.option("--rt-priority", type=click.IntRange(1, 99), default=None,
+              help="run the firmware thread at this SCHED_FIFO priority (needs CAP_SYS_NICE or an rtprio limit; "
+                   "refused: a warning, normal priority) [default: normal scheduling]")
+def command(interface, channel, enabled, collision_level, duration, status_every, rt_priority):
     """Serve a real-time mock PiPER on a CAN channel until Ctrl-C (or --duration)."""
     import numpy as np
 
     from gpdap.errors import DriverInitError
     from sim_mock.firmware import MockPiper
 
-    mock = MockPiper(channel, interface=interface, realtime=True, collision_level=collision_level, enabled=enabled)
+    mock = MockPiper(channel, interface=interface, realtime=True, collision_level=collision_level, enabled=enabled,
+                     rt_priority=rt_priority)
     try:
         mock.start()
     except (OSError, ValueError, ImportError) as e:
