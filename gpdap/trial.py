@@ -124,6 +124,7 @@ class Perception:
 
     def perceive(self, frame, q, detect: bool) -> dict:
         from gpdap.perception.fusion import roi_score
+        from gpdap.perception.pointcloud import transform_points
         from gpdap.policy.baselines import voxel_codes
 
         T_base_cam = forward_kinematics(q, "flange") @ self.T_flange_cam
@@ -131,9 +132,11 @@ class Perception:
         n_new = 0
         if detect:
             pts = cloud_from_frame(frame, self.max_range)  # (N, 3) cam
-            pb = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
-            above = pb[:, 2] > self.table_clearance  # the table is cropped: objects only
-            pts, pb = pts[above], pb[above]
+            R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
+            z = pts[:, 0] * R[2, 0] + pts[:, 1] * R[2, 1] + pts[:, 2] * R[2, 2] + t[2]  # (N,) height in base
+            keep = np.flatnonzero(z > self.table_clearance)  # the table is cropped: objects only
+            pts = np.take(pts, keep, axis=0)
+            pb = transform_points(T_base_cam, pts)  # (M, 3) base (only the points above the table)
             if len(pts):
                 grasps = self._detect(pts, T_base_cam)
                 n_new = len(grasps)
@@ -173,8 +176,10 @@ def cloud_from_frame(frame, max_range: float) -> np.ndarray:
         v, u = np.nonzero(frame.depth > 0)
         z = frame.depth[v, u].astype(np.float64)
         pts = np.c_[(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z]
-    pts = np.asarray(pts, float).reshape(-1, 3)
-    return pts[(pts[:, 2] > 0) & (pts[:, 2] < max_range)]
+    pts = np.asarray(pts).reshape(-1, 3)
+    z = pts[:, 2]
+    keep = np.flatnonzero((z > 0) & (z < np.float64(max_range)))  # compared in float64 whatever the dtype
+    return np.take(pts, keep, axis=0).astype(np.float64, copy=False)
 
 
 _SHOULDER_Z = float(DH_D[0])  # [m] the J2 axis crosses the base z axis this high
@@ -285,13 +290,18 @@ class _Runner:
         return res
 
     def _log_stream(self, res, phase: str) -> None:
-        g_cmd = res.gripper_cmd
+        n = int(res.n_sent)
+        if n == 0:
+            return
         g_fb = float(self.arm.state.gripper_width)
-        for k in range(res.n_sent):
-            if g_cmd is not None and np.isfinite(g_cmd[k]):
-                self.gripper_cmd = float(g_cmd[k])
-            self.log.command(float(res.t[k]), res.q_cmd[k], self.gripper_cmd, phase)
-            self.log.joint_state(float(res.t[k]), res.q_fb[k], g_fb)
+        g = np.full(n, float(self.gripper_cmd))  # the gripper command in force at each sample
+        g_cmd = None if res.gripper_cmd is None else np.asarray(res.gripper_cmd, float)[:n]
+        if g_cmd is not None and np.isfinite(g_cmd).any():
+            set_at = np.flatnonzero(np.isfinite(g_cmd))
+            idx = np.maximum.accumulate(np.where(np.isfinite(g_cmd), np.arange(n), -1))  # last set sample
+            g = np.where(idx >= 0, g_cmd[np.maximum(idx, 0)], g)
+            self.gripper_cmd = float(g_cmd[set_at[-1]])
+        self.log.stream(np.asarray(res.t, float)[:n], np.asarray(res.q_cmd)[:n], g, np.asarray(res.q_fb)[:n], g_fb, phase)
 
     def _hold(self, duration: float, phase: str, gripper=None):
         n = max(1, int(round(duration / 0.005)))

@@ -169,8 +169,45 @@ class TrialLogWriter:
         self._write("/gpdap/joint_command", t, {"t": t, "position": [float(v) for v in q],
                                                  "gripper": float(gripper), "phase": phase})
 
+    def stream(self, t, q_cmd, gripper_cmd, q_fb, gripper_fb, phase: str = "move") -> None:
+        """One streamed trajectory: per 200 Hz sample ``k`` the command sent then the joint state read,
+        the same two messages :meth:`command` and :meth:`joint_state` write, in that order. ``t`` (N,)
+        [s]; ``q_cmd``, ``q_fb`` (N, 6) [rad]; ``gripper_cmd``, ``gripper_fb`` (N,) [m] or scalars.
+
+        The JSON is formatted directly (``repr`` of each float, as ``json.dumps`` writes it): at 200 Hz
+        the generic encoder is a noticeable share of a mock trial's time. Rows with a non-finite
+        value take the generic path (NaN logged as null)."""
+        t = np.asarray(t, float).reshape(-1)
+        n = len(t)
+        if n == 0:
+            return
+        qc, qf = np.asarray(q_cmd, float).reshape(n, 6), np.asarray(q_fb, float).reshape(n, 6)
+        gc = np.broadcast_to(np.asarray(gripper_cmd, float), (n,))
+        gf = np.broadcast_to(np.asarray(gripper_fb, float), (n,))
+        finite = np.isfinite(qc).all(axis=1) & np.isfinite(qf).all(axis=1) & np.isfinite(gc) & np.isfinite(gf)
+        finite &= np.isfinite(t)
+        ph = json.dumps(phase)
+        ch_c, ch_s = self._channels["/gpdap/joint_command"], self._channels["/gpdap/joint_state"]
+        add = self._mcap.add_message
+        tl, qcl, qfl, gcl, gfl, okl = t.tolist(), qc.tolist(), qf.tolist(), gc.tolist(), gf.tolist(), finite.tolist()
+        for k in range(n):
+            tk = tl[k]
+            if not okl[k]:
+                self.command(tk, qcl[k], gcl[k], phase)
+                self.joint_state(tk, qfl[k], gfl[k])
+                continue
+            ns = max(0, int(round(tk * 1e9)))
+            c = '{"t":%r,"position":[%r,%r,%r,%r,%r,%r],"gripper":%r,"phase":%s}' % (tk, *qcl[k], gcl[k], ph)
+            add(ch_c, log_time=ns, publish_time=ns, data=c.encode(), sequence=self._seq)
+            j = '{"t":%r,"position":[%r,%r,%r,%r,%r,%r],"gripper":%r}' % (tk, *qfl[k], gfl[k])
+            add(ch_s, log_time=ns, publish_time=ns, data=j.encode(), sequence=self._seq + 1)
+            self._seq += 2
+
     def rgbd(self, t: float, frame, T_base_cam: np.ndarray, T_base_tcp: np.ndarray | None = None) -> None:
-        ok, png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        # lossless PNG, Huffman coding only: the mock's noisy pixels gain nothing from LZ77 matching
+        # (at 424x240 ~25 % faster than level 1 and ~15 % smaller)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY])
         if not ok:  # pragma: no cover
             raise ConfigError("could not PNG-encode the wrist image")
         stamp = _stamp(t)
@@ -196,8 +233,13 @@ class TrialLogWriter:
         self._write("/gpdap/grasps", t, {"step": step, "count": len(a), "shape": list(a.shape), "dtype": "<f4",
                                          "data": base64.b64encode(a.tobytes()).decode()})
         top = a[np.argsort(-a[:, 0])[:max_poses]] if len(a) else a
-        poses = [{"position": dict(zip("xyz", map(float, g[13:16]))), "orientation": _quat_xyzw(g[4:13].reshape(3, 3))}
-                 for g in top]
+        poses = []
+        if len(top):
+            from scipy.spatial.transform import Rotation
+
+            quats = Rotation.from_matrix(top[:, 4:13].reshape(-1, 3, 3).astype(float)).as_quat().tolist()  # one call
+            poses = [{"position": dict(zip("xyz", map(float, g[13:16]))), "orientation": dict(zip("xyzw", qk))}
+                     for g, qk in zip(top, quats)]
         self._write("/grasps/poses", t, {"timestamp": _stamp(t), "frame_id": "base", "poses": poses})
 
     def event(self, t: float, kind: str, message: str, level: str = "info") -> None:

@@ -90,3 +90,38 @@ def test_killed_writer_replays_up_to_last_step(tmp_path):
     # only complete steps: every joint sample belongs to a committed step
     assert len(log.joint_t) == 80 * n - 40 and log.joint_q.min() >= -1
     assert log.summary()["truncated"] is True
+
+
+def _raw_messages(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(ch.topic, m.log_time, m.sequence, m.data) for _, ch, m in make_reader(f).iter_messages()]
+
+
+def test_batched_stream_writes_what_the_per_sample_calls_write(tmp_path):
+    """``stream`` (the trial's 200 Hz path) is byte for byte the command + joint_state pair per sample,
+    also for a non-finite row (logged as null) and a gripper command that changes mid-stream."""
+    rng = np.random.default_rng(1)
+    n = 40
+    t = 0.005 * np.arange(n) + 1.0 / 3.0
+    qc, qf = rng.normal(size=(n, 6)), rng.normal(size=(n, 6))
+    qf[7, 2] = np.nan
+    gc = np.where(np.arange(n) < 20, 0.07, 1e-3 / 3)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    with TrialLogWriter(a) as w:
+        w.header(config={}, scene={}, calibration={})
+        for k in range(n):
+            w.command(float(t[k]), qc[k], float(gc[k]), "approach")
+            w.joint_state(float(t[k]), qf[k], 0.05)
+        w.step(1.0, 0, observation={}, action={}, metrics={})
+    with TrialLogWriter(b) as w:
+        w.header(config={}, scene={}, calibration={})
+        w.stream(t, qc, gc, qf, 0.05, "approach")
+        w.step(1.0, 0, observation={}, action={}, metrics={})
+    ra, rb = _raw_messages(a), _raw_messages(b)
+    assert len(ra) == 2 * n + 2 and ra == rb
+    assert b'"position":[' in ra[1][3] and b"null" in ra[2 * 7 + 2][3]  # the NaN row: null
+    log = TrialLogReader(b).read()
+    assert np.array_equal(log.command_q, qc) and np.array_equal(log.command_gripper, gc)
+    assert log.command_phase == ["approach"] * n and len(log.joint_t) == n

@@ -285,7 +285,21 @@ class NBVPolicy:
 
 
 def surface_with_normals(roi, n: int = 5) -> tuple[np.ndarray, np.ndarray]:
-    """Points (M, 3) on an ROI box's top and sides, and their outward normals (M, 3)."""
+    """Points (M, 3) on an ROI box's top and sides, and their outward normals (M, 3) (read-only arrays,
+    cached per box: the nbv policy scores every candidate view against the same ROI)."""
+    key = (tuple(map(float, roi.center)), tuple(map(float, roi.size)), float(roi.yaw), int(n))
+    hit = _SURFACE_CACHE.get(key)
+    if hit is None:
+        if len(_SURFACE_CACHE) > 64:
+            _SURFACE_CACHE.clear()
+        hit = _SURFACE_CACHE[key] = _surface_with_normals(roi, n)
+    return hit
+
+
+_SURFACE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _surface_with_normals(roi, n: int) -> tuple[np.ndarray, np.ndarray]:
     h = 0.5 * np.asarray(roi.size, float)
     u = np.linspace(-0.8, 0.8, n)
     a, b = [g.ravel() for g in np.meshgrid(u, u)]
@@ -298,7 +312,10 @@ def surface_with_normals(roi, n: int = 5) -> tuple[np.ndarray, np.ndarray]:
         nrm.append(np.tile([0, s, 0], (len(a), 1)))
     cz, sz = np.cos(roi.yaw), np.sin(roi.yaw)
     R = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1.0]])
-    return np.vstack(pts) @ R.T + np.asarray(roi.center, float), np.vstack(nrm) @ R.T
+    P, N = np.vstack(pts) @ R.T + np.asarray(roi.center, float), np.vstack(nrm) @ R.T
+    P.setflags(write=False)
+    N.setflags(write=False)
+    return P, N
 
 
 def rays_blocked(cam: np.ndarray, pts: np.ndarray, obstacles, occupancy, roi) -> np.ndarray:
