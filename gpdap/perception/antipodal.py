@@ -51,6 +51,7 @@ class AntipodalConfig:
     num_seeds: int = 96
     seed_spacing: float = 0.01  # [m] at most one seed per cell of this size
     n_angles: int = 6  # closing axes per seed: two voted directions, their perpendiculars, then evenly spread
+    vote_radius: float = 0.02  # [m] neighbours' votes for the closing axes fall off as exp(-(r / this)^2)
     depths: tuple[float, ...] = (0.01, 0.02, 0.03)  # [m] fingertips past the surface
     # [rad] the approach turned about the closing axis (same contacts; variants for reach), from
     # the support's downward normal when there is one; 5 deg steps to 70 deg either way: at the
@@ -66,6 +67,7 @@ class AntipodalConfig:
     finger_length: float = 0.075  # [m] fingertip to palm
     palm_size: tuple[float, float, float] = (0.09, 0.11, 0.06)  # [m] along approach, closing, height
     min_points: int = 6  # points between the pads
+    gap_bin: float = 0.004  # [m] two empty cells of this size along the closing axis end the object
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
     nms_translation: float = 0.01  # [m] contacts closer than this, with closing axes within
@@ -239,7 +241,8 @@ class AntipodalDetector:
         x, u, v = np.moveaxis(np.matmul(P[nn] - p0[:, None, :], B), 2, 0)  # (S, K) each
         _, nu, nv = np.moveaxis(np.matmul(normals[nn], B), 2, 0)
         _, bu, bv = np.moveaxis(np.matmul(bvec[nn], B), 2, 0)
-        ang = _closing_angles(nu, nv, bu, bv, valid, cfg.n_angles)  # (S, A)
+        near = valid * np.exp(-(x * x + u * u + v * v) / cfg.vote_radius ** 2)  # the seed's own object votes most
+        ang = _closing_angles(nu, nv, bu, bv, near, cfg.n_angles)  # (S, A)
         ca, sa = np.cos(ang), np.sin(ang)
         A = ang.shape[1]
         lo, hi = min(cfg.depths) - cfg.pad_length, max(cfg.depths)
@@ -300,9 +303,32 @@ class AntipodalDetector:
         return g.sort()[: cfg.max_grasps]
 
     def _contacts(self, cd, yd, zd, ad, d):
-        """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted)."""
+        """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted).
+
+        The object is the run of points along the closing axis that holds the seed (y = 0): a gap
+        of two empty ``gap_bin`` cells ends it, so a neighbour within the stroke does not count
+        as part of the object (whether a finger fits into the gap is the collision filter's call)."""
         cfg = self.config
         starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]])
+        nb = int(np.ceil(cfg.stroke / 2 / cfg.gap_bin))
+        nbins = 2 * nb + 1
+        seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, cd.size]))
+        bi = np.clip(np.rint(yd / cfg.gap_bin).astype(np.int64) + nb, 0, nbins - 1)
+        occ = np.zeros(starts.size * nbins, dtype=bool)
+        occ[seg * nbins + bi] = True
+        occ = occ.reshape(-1, nbins)
+        gap = np.zeros((starts.size, nbins + 1), dtype=bool)  # gap[:, j]: bins j and j + 1 empty
+        gap[:, :-2] = ~occ[:, :-1] & ~occ[:, 1:]
+        gap[:, -2:] = True  # beyond the stroke
+        hi = nb + np.argmax(gap[:, nb:], axis=1) - 1  # last bin of the run
+        left = gap[:, : nb - 1][:, ::-1]  # gap at j = nb - 2, nb - 3, ...
+        lo = np.where(left.any(axis=1), nb - np.argmax(left, axis=1), 0)  # first bin of the run
+        m = (bi >= lo[seg]) & (bi <= hi[seg])
+        if not m.all():
+            cd, yd, zd, ad = cd[m], yd[m], zd[m], ad[m]
+            starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]]) if cd.size else np.zeros(0, dtype=np.int64)
+        if cd.size == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
         ids = cd[starts]
         npts = np.diff(np.r_[starts, cd.size])
         ymax = np.maximum.reduceat(yd, starts)
@@ -445,16 +471,18 @@ def _family_nms(t: np.ndarray, c: np.ndarray, translation: float, angle: float) 
     return np.asarray(keep, dtype=np.int64)
 
 
-def _closing_angles(nu, nv, bu, bv, valid, n_angles: int, bins: int = 36) -> np.ndarray:
+def _closing_angles(nu, nv, bu, bv, weight, n_angles: int, bins: int = 36) -> np.ndarray:
     """(S, n_angles) closing-axis angles [rad] in each seed's tangent frame.
 
     The neighbours' normals and edge vectors, projected on the tangent plane, vote in a histogram
-    of directions modulo 180 deg; the closing axes are the strongest direction, the next peak at
-    least 30 deg away, each with its perpendicular, then evenly spread angles."""
+    of directions modulo 180 deg, each vote scaled by the neighbour's ``weight`` (S, K) (0 for
+    padding); the closing axes are the strongest direction, the next peak at least 30 deg away,
+    each with its perpendicular, then evenly spread angles."""
     S = nu.shape[0]
     cu, cv = np.concatenate([nu, bu], axis=1), np.concatenate([nv, bv], axis=1)  # (S, 2K)
-    w = np.hypot(cu, cv) * np.tile(valid, 2)
-    si, ki = np.nonzero(w > 0.2)  # only clear votes
+    w = np.hypot(cu, cv)
+    si, ki = np.nonzero((w > 0.2) & np.tile(weight > 0.05, 2))  # only clear votes
+    w = w * np.tile(weight, 2)
     th = np.mod(np.arctan2(cv[si, ki], cu[si, ki]), np.pi)
     b = np.minimum((th / np.pi * bins).astype(np.int64), bins - 1)
     hist = np.bincount(si * bins + b, w[si, ki], S * bins).reshape(S, bins)
