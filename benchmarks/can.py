@@ -17,6 +17,8 @@ real-time 200 Hz streaming over the python-can virtual bus to the mock.
    ``--rt-priority P`` (default 80; 0 = off) runs the stream thread at SCHED_FIFO P, the driver's
    receive thread at P-1 and the mock's firmware thread at P-10 (``PiperConfig.rt_priority``,
    ``MockPiper(rt_priority=)``); a refusal is printed and the run goes on at normal priority.
+   ``--stream-phase`` (default 0.5, the driver's default; ``none`` = slots from "now") is
+   ``PiperConfig.stream_phase``: where the stream's slots fall after the mock's feedback burst.
    After setup the benchmark collects garbage once and ``gc.freeze()``s what is left (the
    interpreter's, numpy's and MuJoCo's long-lived objects), so that the collector's passes during
    the stream only walk what the stream itself allocates.
@@ -189,7 +191,7 @@ def floor_figures(seconds: float, priority: int | None) -> None:
           f"load average {os.getloadavg()[0]:.1f}")
 
 
-def streaming_figures(seconds: float, watchdog: float, priority: int | None) -> None:
+def streaming_figures(seconds: float, watchdog: float, priority: int | None, phase: float | None) -> None:
     from gpdap.drivers.piper import PiperArm, PiperConfig
     from gpdap.errors import DriverError
     from gpdap.kinematics.model import READY_Q
@@ -197,12 +199,12 @@ def streaming_figures(seconds: float, watchdog: float, priority: int | None) -> 
 
     ch = f"bench-{uuid.uuid4().hex[:6]}"
     print(f"\n== streaming: PiperArm.stream at 200 Hz for {seconds:.0f} s wall, real-time mock on the virtual bus "
-          f"(same process), watchdog {watchdog * 1e3:.0f} ms, {_priority_granted(priority)}; load average "
+          f"(same process), watchdog {watchdog * 1e3:.0f} ms, {_priority_granted(priority)}, stream_phase {phase}; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores ==")
     mock_priority = None if priority is None else max(1, priority - 10)
     with MockPiper(ch, realtime=True, enabled=True, rt_priority=mock_priority) as mock:
         mock.reset(READY_Q)
-        with PiperArm(ch, "virtual", config=PiperConfig(watchdog=watchdog, rt_priority=priority)) as arm:
+        with PiperArm(ch, "virtual", config=PiperConfig(watchdog=watchdog, rt_priority=priority, stream_phase=phase)) as arm:
             arm.enable()
             arm.wait(0.2)
             gc.collect()
@@ -236,8 +238,8 @@ def streaming_figures(seconds: float, watchdog: float, priority: int | None) -> 
             for t in trips:
                 print(f"  trip {t}")
             print(f"max tracking error {np.rad2deg(max(errs)):.3f} deg; send-to-next-joint-frame p50 "
-                  f"{np.percentile(nxt, 50) * 1e3:.2f} ms, p99 {np.percentile(nxt, 99) * 1e3:.2f} ms (includes the 0-5 ms "
-                  f"phase between the two 200 Hz loops)")
+                  f"{np.percentile(nxt, 50) * 1e3:.2f} ms, p99 {np.percentile(nxt, 99) * 1e3:.2f} ms (includes the phase "
+                  f"between the two 200 Hz loops: stream_phase of a period after a burst, or anything in 0-5 ms without)")
             lat, k = [], 0
             q = arm.state.q.copy()
             while len(lat) < 20 and k < 60:
@@ -298,15 +300,18 @@ def main() -> None:
     ap.add_argument("--rt-priority", type=int, default=80,
                     help="SCHED_FIFO priority of the stream thread (receive thread -1, mock -10); 0 = normal scheduling")
     ap.add_argument("--floor-seconds", type=float, default=10.0, help="wall time of the bare timer loop [s]; 0 = skip")
+    ap.add_argument("--stream-phase", default="0.5",
+                    help="PiperConfig.stream_phase: fraction of a period after the feedback burst, or 'none'")
     args = ap.parse_args()
     priority = args.rt_priority or None
+    phase = None if args.stream_phase.lower() == "none" else float(args.stream_phase)
     # the mock, the driver's receive thread and its 200 Hz loop share one interpreter here: hand the
     # GIL over every 0.5 ms instead of 5 ms (a real arm is another machine; gpdap itself leaves this alone)
     sys.setswitchinterval(0.0005)
     logging.getLogger("gpdap.drivers.cycle_timer").setLevel(logging.ERROR)  # overruns are in the summary
     logging.getLogger("sim_mock.firmware").setLevel(logging.ERROR)
     protocol_figures()
-    streaming_figures(args.seconds, args.watchdog, priority)
+    streaming_figures(args.seconds, args.watchdog, priority, phase)
     if args.floor_seconds > 0:
         floor_figures(args.floor_seconds, priority)
     sdk_peer_figures(args.sdk_seconds)

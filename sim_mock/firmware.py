@@ -31,6 +31,9 @@ vcan) can drive it. With ``realtime=False`` the mock attaches to a :class:`SimCl
 (``mock.clock``; pass it to ``PiperArm(..., clock=mock.clock)``): each ``clock.sleep_until(t)`` runs
 the firmware cycles up to ``t`` -- commands in, physics, feedback out -- with no thread at all.
 In real-time mode hold ``mock.lock`` while reading ``mock.world`` from another thread (rendering).
+The real-time thread sleeps without a final busy-wait (an in-process driver needs the interpreter
+lock more than the mock needs its wake-up to the microsecond); ``rt_priority=P`` runs it at
+SCHED_FIFO ``P`` where permitted (``gpdap.drivers.realtime``; a refusal is one warning).
 
 ``slow_every=N`` (simulated clock only; 1 = the real rates, the default) sends the end pose
 (0x2A2-0x2A4) and the per-motor high-rate frames (0x251-0x256) only every Nth cycle (200/N Hz); all

@@ -138,19 +138,26 @@ class _FixedClock(Clock):
         self.t = max(self.t, t)
 
 
-def test_first_slot_anchors_on_the_newest_joint_feedback():
+def test_first_slot_anchors_between_the_feedback_bursts():
     arm = PiperArm("unused", "virtual", clock=_FixedClock(1.0113))
-    arm._cache.t_joint3[:] = [1.0000, 1.0002, 1.0001]  # arrival times (no wall-clock stamp: nan)
+    arm._cache.t_joint3[:] = [1.0000, 1.0002, 1.0001]  # arrival times; no wall-clock stamps
     assert arm._first_slot(0.005) == pytest.approx(1.0002 + 0.0025 + 2 * 0.005)  # first instant >= now
+    assert arm._first_slot(0.010) == pytest.approx(1.0002 + 0.0025 + 2 * 0.005)  # the phase is in the 5 ms cycle
     arm.config = PiperConfig(stream_phase=None)
     assert arm._first_slot(0.005) is None  # "now"
-    # with a plausible wall-clock stamp, the stamp wins over the (later) arrival in this process
+    # wall-clock stamps of the bursts win over the arrivals in this process, and one late burst
+    # (the newest here, 1.5 ms late) does not move the phase: the median over the last 100 ms
     arm = PiperArm("unused", "virtual", clock=RealClock())
-    now = time.monotonic()
+    now, off = time.monotonic(), time.time() - time.monotonic()
     arm._cache.t_joint3[:] = now - 0.001
-    arm._t_joint_stamp = time.time() - 0.004
+    bursts = now - 0.0041 - 0.005 * np.arange(10)[::-1]  # on a 5 ms grid, the newest 4.1 ms ago
+    bursts[-1] += 0.0015
+    arm._joint_stamps.extend((bursts + off).tolist())
     t0 = arm._first_slot(0.005)
-    assert t0 - now == pytest.approx(-0.004 + 0.0025 + 0.005, abs=5e-4)
+    assert t0 - now == pytest.approx(-0.0041 + 0.0025 + 0.005, abs=2e-4)
+    arm._joint_stamps.clear()
+    arm._joint_stamps.append(12345.0)  # an adapter's own counter: not the wall clock, ignored
+    assert arm._first_slot(0.005) - now == pytest.approx(-0.001 + 0.0025, abs=2e-4)
     # the simulated clock keeps its slots on the mock's cycle: no phase there
     arm = PiperArm("unused", "virtual", clock=SimClock())
     arm._cache.t_joint3[:] = 0.0

@@ -17,6 +17,13 @@ KeyboardInterrupt. A target the gate refuses mid-stream stops streaming (the arm
 target; no e-stop, the arm is healthy) and re-raises the SafetyError. Errors that stop a stream
 carry the partial :class:`StreamResult` as ``err.result``.
 
+Timing (real clock): the stream keeps a fixed 5 ms grid (``CycleTimer``) anchored half a period
+after the newest joint feedback (``PiperConfig.stream_phase``), so its slots fall between the arm's
+feedback bursts, while the receive thread is idle, instead of wherever ``stream()`` was called.
+``PiperConfig(rt_priority=P)`` (opt-in, needs CAP_SYS_NICE) runs the stream thread at SCHED_FIFO
+``P`` during ``stream()`` and the receive thread at ``P - 1`` (``gpdap.drivers.realtime``): on a
+loaded machine that is what keeps p99 period jitter under 1 ms (README, CAN figures).
+
 Clock: waits go through a ``gpdap.drivers.clock.Clock``. With a real clock a receive thread keeps
 the state current; with the mock's ``SimClock`` (``PiperArm(..., clock=mock.clock)``) there is no
 thread: each wait advances simulated time (the mock runs its firmware cycles) and the driver then
@@ -29,6 +36,7 @@ import math
 import threading
 import time
 import warnings
+from collections import deque
 from dataclasses import dataclass
 
 import can
@@ -48,6 +56,7 @@ log = logging.getLogger(__name__)
 INTERFACES = ("socketcan", "slcan", "virtual")  # tested; any other python-can interface name is passed through
 CAN_ERR_BUSOFF = 0x040
 JOINT_FB_FIRST = pp.ID_JOINTS[0]
+FEEDBACK_PERIOD = 0.005  # [s] the firmware's joint/status feedback period (200 Hz)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -61,9 +70,9 @@ class PiperConfig:
     gripper_effort: float = 1.0  # [N*m] default gripper effort, 0..5
     firmware_timeout: float = 0.2  # [s] wait for the 0x4AF answer at connect (not an error when missing)
     # Real clock only: where the command slots fall in the arm's 5 ms feedback cycle, as a fraction
-    # of the stream period after the newest joint feedback (0.5 = midway between two feedback bursts,
-    # when the receive thread is idle and the stream thread never waits for the interpreter lock
-    # behind it). None: the first slot is "now". Costs at most one period before the first target.
+    # of that cycle after the joint feedback bursts (0.5 = midway between two bursts, when the
+    # receive thread is idle and the stream thread does not wait for the interpreter lock behind
+    # it). None: the first slot is "now". Costs at most 5 ms before the first target.
     stream_phase: float | None = 0.5
     # SCHED_FIFO priority (1..99) for the stream thread while stream() runs and for the receive
     # thread (one below); None = normal scheduling. Opt-in: needs CAP_SYS_NICE or an rtprio limit; a
@@ -79,7 +88,8 @@ class PiperConfig:
         if not 0 <= self.gripper_effort <= 5:
             raise ConfigError(f"gripper_effort must be in 0..5 N*m, got {self.gripper_effort}")
         if self.stream_phase is not None and not 0 <= self.stream_phase < 1:
-            raise ConfigError(f"stream_phase must be in [0, 1) (a fraction of the period) or None, got {self.stream_phase}")
+            raise ConfigError(f"stream_phase must be in [0, 1) (a fraction of the 5 ms feedback cycle) or None, "
+                              f"got {self.stream_phase}")
         check_priority(self.rt_priority)
 
 
@@ -150,7 +160,7 @@ class PiperArm:
         self._rx_error: Exception | None = None
         self._cache = FeedbackCache()
         self._bus_off = False
-        self._t_joint_stamp = float("nan")
+        self._joint_stamps: deque = deque(maxlen=20)  # interface stamps of the last 0x2A5 frames (100 ms)
         self.error_frames = 0
 
     # --- lifecycle ---------------------------------------------------------------------------------
@@ -252,7 +262,7 @@ class PiperArm:
                 self._bus_off = True
             return
         if m.arbitration_id == JOINT_FB_FIRST:
-            self._t_joint_stamp = m.timestamp  # the interface's own stamp (for the stream's phase)
+            self._joint_stamps.append(m.timestamp)  # the interface's own stamp (for the stream's phase)
         self._cache.update(pp.decode(m), m.arbitration_id, self.clock.now() if t is None else t)
 
     def _drain(self) -> None:
@@ -471,24 +481,32 @@ class PiperArm:
         return result(True)
 
     def _first_slot(self, dt: float) -> float | None:
-        """Anchor of the stream's fixed grid: ``stream_phase`` periods after the newest joint
-        feedback, the first such instant from now on (None = now; always None on a simulated clock).
+        """Anchor of the stream's fixed grid: ``stream_phase`` of a feedback cycle after the joint
+        feedback bursts, the first such instant from now on (None = now; always None on a
+        simulated clock). With a grid period that is a multiple of 5 ms every slot keeps that phase.
 
-        The feedback's time is the interface's receive stamp of the newest 0x2A5 (socketcan: the
-        kernel's; virtual: the sender's), which does not move with how long this process took to
-        read it, when that stamp is on the wall clock; otherwise its arrival in the receive thread."""
+        The bursts' phase is the median, over the last 20 bursts (100 ms), of the interface's stamp
+        of each 0x2A5 (socketcan: the kernel's receive time; virtual: the sender's clock) taken
+        modulo 5 ms: it does not move with how long this process took to read a frame, nor with
+        one burst the arm sent late. Where the stamps are not on the wall clock (some adapters
+        stamp with their own counter), the newest joint frame's arrival in the receive thread is
+        the reference instead."""
         phase = self.config.stream_phase
         if phase is None or self.clock.simulated:
             return None
         now = self.clock.now()
-        t_fb = float(np.max(self._cache.t_joint3))
-        stamp = self._t_joint_stamp - (time.time() - time.monotonic())  # wall-clock stamp -> monotonic
-        if now - 0.1 <= stamp <= now + 1e-3:  # plausible: a recent stamp on the wall clock
-            t_fb = stamp
-        if not math.isfinite(t_fb):
-            return None
-        t0 = t_fb + phase * dt
-        return t0 + max(0, math.ceil((now - t0) / dt)) * dt
+        P = FEEDBACK_PERIOD
+        stamps = np.array(self._joint_stamps.copy()) - (time.time() - time.monotonic())  # -> monotonic
+        stamps = stamps[(stamps >= now - 0.2) & (stamps <= now + 1e-3)]
+        if stamps.size:
+            ref = stamps[-1]
+            t_fb = ref + float(np.median(np.mod(stamps - ref + P / 2, P) - P / 2))
+        else:
+            t_fb = float(np.max(self._cache.t_joint3))
+            if not math.isfinite(t_fb):
+                return None
+        t0 = t_fb + phase * P
+        return t0 + max(0, math.ceil((now - t0) / P)) * P
 
 
 __all__ = ["PiperArm", "PiperConfig", "StreamResult", "ArmState", "INTERFACES"]
