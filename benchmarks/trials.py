@@ -23,6 +23,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat (None where there is none): on a VM, steal is the
+    time the host ran something else on this machine's CPUs, which no wall-clock figure here can hide."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (v[7] if len(v) > 7 else 0), sum(v[:8])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=6, help="trials in total, spread over the policies and seeds")
@@ -88,6 +99,7 @@ def main() -> None:
     sim = wall = cpu = 0.0
     rows = []
     t_all = time.perf_counter()
+    ticks0 = _cpu_ticks()
     for i in range(args.trials):
         pol = pols[i % len(pols)]
         cfg = make_config(policy=pol, level=args.level, seed=args.seed + i // len(pols), out=out, steps=args.steps)
@@ -101,11 +113,15 @@ def main() -> None:
         print(f"  {pol:<7} seed {cfg.seed:<5} steps {r.steps:>3}  sim {r.sim_time:6.2f} s  wall {r.wall_time:6.2f} s  "
               f"x{r.sim_time / r.wall_time:.2f}  CPU {c1:6.2f} s  {r.reason}")
     t_all = time.perf_counter() - t_all
+    ticks1 = _cpu_ticks()
     print(f"{args.trials} trials ({args.level}, step limit {args.steps}) in {t_all:.1f} s: "
           f"{60 * args.trials / t_all:.2f} trials per minute on one process; real-time factor "
           f"{sim / wall:.2f} (simulated / wall seconds, setup included); {sim / cpu:.2f} per CPU second of this process "
           f"(less sensitive to other load on a shared machine)")
-    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+    steal = ""
+    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
+        steal = f"; CPU steal during the trials {100 * (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1]):.0f} %"
+    print(f"load average at end: {os.getloadavg()[0]:.2f}{steal}")
 
 
 if __name__ == "__main__":

@@ -157,6 +157,15 @@ class TrialLogWriter:
         self._mcap.add_message(self._channels[topic], log_time=ns, publish_time=ns, data=data, sequence=self._seq)
         self._seq += 1
 
+    def _write_blob(self, topic: str, t: float, msg: dict, blob: bytes) -> None:
+        """``msg`` plus ``"data"``: ``blob`` in base64, appended as text (base64 needs no JSON escaping;
+        ``json.dumps`` would scan the few hundred kB of an image for escapes): the same JSON."""
+        head = json.dumps(msg, default=_json_default, separators=(",", ":"), allow_nan=False)
+        data = b"".join((head[:-1].encode(), b',"data":"', base64.b64encode(blob), b'"}'))
+        ns = max(0, int(round(t * 1e9)))
+        self._mcap.add_message(self._channels[topic], log_time=ns, publish_time=ns, data=data, sequence=self._seq)
+        self._seq += 1
+
     # --- content ---------------------------------------------------------------------------
     def header(self, *, config: dict, scene: dict | None, calibration: dict | None, t: float = 0.0) -> None:
         self._write("/gpdap/header", t, {"config": config, "scene": scene or {}, "calibration": calibration or {}})
@@ -211,12 +220,11 @@ class TrialLogWriter:
         if not ok:  # pragma: no cover
             raise ConfigError("could not PNG-encode the wrist image")
         stamp = _stamp(t)
-        self._write("/camera/color", t, {"timestamp": stamp, "frame_id": "cam", "format": "png",
-                                         "data": base64.b64encode(png.tobytes()).decode()})
+        self._write_blob("/camera/color", t, {"timestamp": stamp, "frame_id": "cam", "format": "png"}, png.tobytes())
         d = np.clip(np.nan_to_num(frame.depth) / DEPTH_SCALE, 0, 65535).astype("<u2")
-        self._write("/camera/depth", t, {"timestamp": stamp, "frame_id": "cam", "width": d.shape[1],
-                                         "height": d.shape[0], "encoding": "16UC1", "step": 2 * d.shape[1],
-                                         "data": base64.b64encode(d.tobytes()).decode()})
+        self._write_blob("/camera/depth", t, {"timestamp": stamp, "frame_id": "cam", "width": d.shape[1],
+                                              "height": d.shape[0], "encoding": "16UC1", "step": 2 * d.shape[1]},
+                         d.tobytes())
         K = frame.intrinsics
         P = [K.fx, 0, K.cx, 0, 0, K.fy, K.cy, 0, 0, 0, 1, 0]
         self._write("/camera/calibration", t, {"timestamp": stamp, "frame_id": "cam", "width": K.width,

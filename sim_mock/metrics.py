@@ -14,6 +14,7 @@ the policy never sees them.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import mujoco
@@ -23,6 +24,22 @@ from gpdap.errors import ConfigError
 from gpdap.kinematics import solve_ik
 from gpdap.kinematics.model import GRIPPER_STROKE
 from sim_mock.camera import d405_intrinsics
+
+
+_GEOM_IDS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _geom_ids(world, which: str) -> np.ndarray:
+    """``world.geom_ids(which)``, looked up once per world and model (the metrics run every policy step;
+    geom names and ids do not change while a world lives)."""
+    per = _GEOM_IDS.get(world)
+    if per is None or per[0] is not world.model:
+        per = (world.model, {})
+        _GEOM_IDS[world] = per
+    ids = per[1].get(which)
+    if ids is None:
+        ids = per[1][which] = np.asarray(world.geom_ids(which))
+    return ids
 
 
 def _target(world, target: str | None) -> str:
@@ -42,10 +59,12 @@ class Visibility:
 
 def visibility(world, target: str | None = None, intrinsics=None) -> Visibility:
     """How much of the target the wrist camera sees now (segmentation renders, no noise)."""
+    from sim_mock.render import count_geom_pixels
+
     intr = intrinsics or d405_intrinsics()
-    gid = int(world.geom_ids(_target(world, target))[0])
-    seen = int(np.count_nonzero(world.render(intr, segmentation=True) == gid))
-    alone = int(np.count_nonzero(world.render(intr, segmentation=True, only=[gid]) == gid))
+    gid = int(_geom_ids(world, _target(world, target))[0])
+    seen = count_geom_pixels(world, intr, gid)  # == np.count_nonzero(world.render(intr, segmentation=True) == gid)
+    alone = count_geom_pixels(world, intr, gid, only=[gid])
     return Visibility(fraction=min(1.0, seen / alone) if alone else 0.0, visible_px=seen, alone_px=alone)
 
 
@@ -63,10 +82,10 @@ class Collision:
 def collision(world, target: str | None = None) -> Collision:
     """Arm contacts with the table or any box other than the target, at the current state."""
     m, d = world.model, world.data
-    arm = set(world.geom_ids("arm").tolist())
+    arm = set(_geom_ids(world, "arm").tolist())
     tname = target or world.target
-    others = set(world.geom_ids("table").tolist()) | {
-        int(world.geom_ids(b.name)[0]) for b in world.boxes if b.name != tname}
+    others = set(_geom_ids(world, "table").tolist()) | {
+        int(_geom_ids(world, b.name)[0]) for b in world.boxes if b.name != tname}
     pairs = []
     for c in d.contact[:d.ncon]:
         g1, g2 = int(c.geom1), int(c.geom2)

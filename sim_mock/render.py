@@ -52,6 +52,51 @@ class GLView:
             pass
 
 
+def _draw(world, intrinsics, segmentation: bool, only):
+    """Draw the wrist camera's view into the GL view of this size (call under ``world.lock``); returns it."""
+    W, H = int(intrinsics.width), int(intrinsics.height)
+    m = world.model
+    v = world._view(W, H)
+    v.gl.make_current()
+    m.cam_fovy[world._cam_id] = np.rad2deg(2.0 * np.arctan2(0.5 * H, float(intrinsics.fy)))
+    vopt = world._vopt
+    saved = None
+    if only is not None:
+        ids = np.asarray(only, dtype=int)
+        saved = m.geom_group.copy()
+        m.geom_group[ids] = _TARGET_GROUP_ALONE
+        vopt = mujoco.MjvOption()
+        vopt.geomgroup[:] = 0
+        vopt.geomgroup[_TARGET_GROUP_ALONE] = 1
+    try:
+        mujoco.mjv_updateScene(m, world.data, vopt, None, world._mjcam, mujoco.mjtCatBit.mjCAT_ALL, v.scene)
+    finally:
+        if saved is not None:
+            m.geom_group[:] = saved
+    v.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = int(segmentation)
+    v.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = int(segmentation)
+    mujoco.mjr_render(v.rect, v.scene, v.ctx)
+    return v
+
+
+def count_geom_pixels(world, intrinsics, geom_id: int, *, only=None) -> int:
+    """How many pixels of the segmentation render show geom ``geom_id`` (``only``: render just those
+    geoms): the count of ``render_camera(..., segmentation=True) == geom_id`` without building the
+    per-pixel id image (the visibility metric needs only the count, twice per policy step)."""
+    with world.lock:
+        v = _draw(world, intrinsics, True, only)
+        mujoco.mjr_readPixels(v.rgb, None, v.rect, v.ctx)
+        n = 0
+        for k in range(v.scene.ngeom):  # the scene geoms drawn for this model geom (usually one)
+            g = v.scene.geoms[k]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid == geom_id:
+                code = k + 1  # the colour of scene geom k is its index + 1, 24 bits over r, g, b
+                px = v.rgb
+                n += int(np.count_nonzero((px[..., 0] == (code & 255)) & (px[..., 1] == ((code >> 8) & 255))
+                                          & (px[..., 2] == ((code >> 16) & 255))))
+        return n
+
+
 def render_camera(world, intrinsics, *, depth: bool = True, segmentation: bool = False, only=None):
     """Render ``world``'s wrist camera at ``intrinsics`` (see the module docstring).
 
@@ -59,29 +104,9 @@ def render_camera(world, intrinsics, *, depth: bool = True, segmentation: bool =
     nothing was drawn; None when depth=False)``, or with ``segmentation=True`` the per-pixel geom
     id ``(H, W) int32`` (-1 = background). ``only``: geom ids to render alone (segmentation).
     """
-    W, H = int(intrinsics.width), int(intrinsics.height)
     m = world.model
     with world.lock:
-        v = world._view(W, H)
-        v.gl.make_current()
-        m.cam_fovy[world._cam_id] = np.rad2deg(2.0 * np.arctan2(0.5 * H, float(intrinsics.fy)))
-        vopt = world._vopt
-        saved = None
-        if only is not None:
-            ids = np.asarray(only, dtype=int)
-            saved = m.geom_group.copy()
-            m.geom_group[ids] = _TARGET_GROUP_ALONE
-            vopt = mujoco.MjvOption()
-            vopt.geomgroup[:] = 0
-            vopt.geomgroup[_TARGET_GROUP_ALONE] = 1
-        try:
-            mujoco.mjv_updateScene(m, world.data, vopt, None, world._mjcam, mujoco.mjtCatBit.mjCAT_ALL, v.scene)
-        finally:
-            if saved is not None:
-                m.geom_group[:] = saved
-        v.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = int(segmentation)
-        v.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = int(segmentation)
-        mujoco.mjr_render(v.rect, v.scene, v.ctx)
+        v = _draw(world, intrinsics, segmentation, only)
         if segmentation:
             mujoco.mjr_readPixels(v.rgb, None, v.rect, v.ctx)
             raw = np.flipud(v.rgb).astype(np.int32)

@@ -79,3 +79,24 @@ def test_proximity_and_visibility():
     far = World((BoxSpec("target", (0.3, 0.5, 0.02), (0.04, 0.04, 0.04)),), target="target")
     far.reset(READY_Q)
     assert visibility(far).fraction == 0.0
+
+
+def test_pixel_counts_match_the_segmentation_image():
+    """The visibility metric counts pixels without building the id image: same numbers."""
+    from sim_mock.camera import d405_intrinsics
+    from sim_mock.render import count_geom_pixels
+
+    wall = BoxSpec("wall", (0.37, 0.02, 0.05), (0.03, 0.08, 0.1))
+    w = _world(wall)
+    intr = d405_intrinsics((424, 240))
+    seg = w.render(intr, segmentation=True)
+    for name in ("target", "wall", "table"):
+        gid = int(w.geom_ids(name)[0])
+        n = count_geom_pixels(w, intr, gid)
+        assert n == int(np.count_nonzero(seg == gid))
+        alone = w.render(intr, segmentation=True, only=[gid])
+        assert count_geom_pixels(w, intr, gid, only=[gid]) == int(np.count_nonzero(alone == gid))
+    gid = int(w.geom_ids("target")[0])
+    assert 0 < count_geom_pixels(w, intr, gid) < count_geom_pixels(w, intr, gid, only=[gid])  # partly hidden
+    v = visibility(w, intrinsics=intr)
+    assert v.visible_px == int(np.count_nonzero(seg == gid)) and 0 < v.fraction < 1

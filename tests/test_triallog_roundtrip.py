@@ -125,3 +125,25 @@ def test_batched_stream_writes_what_the_per_sample_calls_write(tmp_path):
     log = TrialLogReader(b).read()
     assert np.array_equal(log.command_q, qc) and np.array_equal(log.command_gripper, gc)
     assert log.command_phase == ["approach"] * n and len(log.joint_t) == n
+
+
+def test_image_messages_are_the_json_of_their_fields(tmp_path):
+    import base64
+    import json
+
+    rng = np.random.default_rng(2)
+    frame = _frame(rng)
+    path = tmp_path / "i.mcap"
+    with TrialLogWriter(path) as w:
+        w.header(config={}, scene={}, calibration={})
+        w.rgbd(0.25, frame, np.eye(4))
+        w.step(0.25, 0, observation={}, action={}, metrics={})
+    msgs = {topic: data for topic, _, _, data in _raw_messages(path)}
+    depth = json.loads(msgs["/camera/depth"])
+    assert set(depth) == {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"}
+    assert msgs["/camera/depth"] == json.dumps(depth, separators=(",", ":")).encode()  # byte for byte
+    color = json.loads(msgs["/camera/color"])
+    assert color["format"] == "png" and color["timestamp"] == {"sec": 0, "nsec": 250_000_000}
+    assert base64.b64decode(color["data"])[:8] == b"\x89PNG\r\n\x1a\n"
+    _, rgb, d = TrialLogReader(path).read().decode_frame(0)
+    assert np.array_equal(rgb, frame.color) and np.abs(d - frame.depth).max() <= 1e-4

@@ -171,6 +171,7 @@ class NBVPolicy:
         c = self.config
         ctr = np.asarray(roi.center, float)
         base_az = np.arctan2(ctr[1], ctr[0])
+        T_cam_tcp = np.linalg.inv(self.T_tc)
         self.candidates = []
         for r in c.radii:
             for el in c.elevations:
@@ -180,7 +181,7 @@ class NBVPolicy:
                     if cam[2] < 0.05 or np.linalg.norm(cam - [0, 0, 0.123]) > 0.85:
                         continue
                     for roll in c.rolls:
-                        T_goal = look_at(cam, ctr, roll) @ np.linalg.inv(self.T_tc)
+                        T_goal = look_at(cam, ctr, roll) @ T_cam_tcp
                         res = ik_in_reach(T_goal, q_seed, restarts=0, max_iters=15)
                         if res.success and scene_info_collision_free(self.info, res.q):
                             self.candidates.append((T_goal, cam, res.q))
