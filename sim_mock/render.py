@@ -1,8 +1,9 @@
 """Offscreen rendering of the wrist camera: RGB + depth in one pass, or per-geom segmentation.
 
 One :class:`GLView` (EGL context + MuJoCo render context + scene) per resolution, kept by the
-World and reused: creating one costs ~0.3 s, a frame ~10-30 ms. Shadows, reflections, skybox
-and fog are off; multisampling is off (``vis.quality.offsamples = 0``).
+World and reused: creating one costs ~0.05 s of CPU, a frame ~3-5 ms (424x240, llvmpipe). Shadows, reflections, skybox
+and fog are off; multisampling is off (``vis.quality.offsamples = 0``); no shadow map is made
+(``vis.quality.shadowsize = 0``).
 
 Camera model: MuJoCo's pinhole with square pixels and the principal point at the image
 centre, i.e. OpenCV ``fx = fy = (H / 2) / tan(fovy / 2)``, ``cx = (W - 1) / 2``,
@@ -24,6 +25,9 @@ class GLView:
     def __init__(self, model: mujoco.MjModel, width: int, height: int):
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+        # shadows are never drawn (mjRND_SHADOW off below): no shadow map. MuJoCo's default 4096^2 one
+        # costs ~35 ms of CPU per context on a software GL (llvmpipe), once per World -- every mock trial
+        model.vis.quality.shadowsize = 0
         self.width, self.height = width, height
         self.gl = mujoco.GLContext(width, height)
         self.gl.make_current()
