@@ -1,13 +1,18 @@
 """Mock trial throughput: trials per minute and the real-time factor, with where the time goes.
 
-    .venv/bin/python benchmarks/trials.py [--trials 6] [--policies static,scan,nbv] [--level medium]
+    .venv/bin/python benchmarks/trials.py [--trials 6] [--policies static,scan,nbv] [--level medium] [--workers 2]
 
 Prints, for full ``gpdap run-trial``-equivalent mock trials (PiperArm <-> MockPiper over the python-can
 virtual bus, MuJoCo rendering, antipodal detection, fusion, logging): trials per minute, simulated
 seconds per wall second (the real-time factor), and per-part costs measured on the same machine: one
 200 Hz streaming cycle through the driver and the mock firmware, one wrist RGB-D render, the
-ground-truth metrics of one step, one grasp detection. Note the machine's load (os.getloadavg) with the
-figures: on a shared 2-core machine they move with it.
+ground-truth metrics of one step, one grasp detection. Note the machine's load (os.getloadavg) and the
+CPU steal with the figures: on a shared 2-core machine they move with both.
+
+``--workers N`` (N > 1) then runs the same trials again in N processes, as ``gpdap eval --workers N`` does
+(spawned, warmed up before the clock starts), and prints the machine's throughput: trials per minute and
+simulated seconds per wall second summed over the processes. The per-trial real-time factor is the
+one-process figure.
 """
 from __future__ import annotations
 
@@ -34,6 +39,52 @@ def _cpu_ticks() -> tuple[int, int] | None:
     return (v[7] if len(v) > 7 else 0), sum(v[:8])
 
 
+def _trial(job: dict) -> tuple:
+    """One trial in a worker process: (policy, seed, steps, sim [s], wall [s], CPU [s], reason)."""
+    from gpdap.commands.run_trial import make_config
+    from gpdap.trial import run_trial
+
+    cfg = make_config(**job)
+    c0 = time.process_time()
+    r = run_trial(cfg)
+    return cfg.policy, cfg.seed, r.steps, r.sim_time, r.wall_time, time.process_time() - c0, r.reason
+
+
+def _warm(level: str, out: str) -> int:
+    """Imports and one GL context in a fresh worker (what its first trial would otherwise pay for)."""
+    from gpdap.commands.run_trial import make_config
+    from gpdap.trial_backends import MockBackend
+
+    MockBackend(make_config(policy="static", level=level, seed=0, out=out)).close()
+    time.sleep(0.5)  # hold this worker so the next warm-up goes to another
+    return os.getpid()
+
+
+def _pooled(args, pols, out) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [{"policy": pols[i % len(pols)], "level": args.level, "seed": args.seed + i // len(pols), "out": out,
+             "steps": args.steps} for i in range(args.trials)]
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as ex:
+        pids = set(ex.map(_warm, [args.level] * args.workers, [out] * args.workers))
+        ticks0, t0 = _cpu_ticks(), time.perf_counter()
+        res = list(ex.map(_trial, jobs))
+        elapsed = time.perf_counter() - t0
+        ticks1 = _cpu_ticks()
+    sim = sum(r[3] for r in res)
+    print(f"{args.workers} worker processes ({len(pids)} warmed up): {args.trials} trials in {elapsed:.1f} s: "
+          f"{60 * args.trials / elapsed:.2f} trials per minute; {sim / elapsed:.2f} simulated seconds per wall "
+          f"second over the processes (per trial x{sim / sum(r[4] for r in res):.2f}); load average "
+          f"{os.getloadavg()[0]:.2f}{_steal(ticks0, ticks1)}")
+
+
+def _steal(ticks0, ticks1) -> str:
+    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
+        return f"; CPU steal {100 * (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1]):.0f} %"
+    return ""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=6, help="trials in total, spread over the policies and seeds")
@@ -41,6 +92,8 @@ def main() -> None:
     ap.add_argument("--level", default="medium")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--seed", type=int, default=500)
+    ap.add_argument("--workers", type=int, default=1,
+                    help="also run the trials in this many processes (as gpdap eval --workers) and print the throughput")
     ap.add_argument("--slow-every", type=int, default=None,
                     help="mock end pose / per-motor high-rate feedback every Nth 5 ms cycle (1 = the real 200 Hz; "
                          "default: gpdap.trial_backends.MOCK_SLOW_EVERY)")
@@ -118,10 +171,9 @@ def main() -> None:
           f"{60 * args.trials / t_all:.2f} trials per minute on one process; real-time factor "
           f"{sim / wall:.2f} (simulated / wall seconds, setup included); {sim / cpu:.2f} per CPU second of this process "
           f"(less sensitive to other load on a shared machine)")
-    steal = ""
-    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
-        steal = f"; CPU steal during the trials {100 * (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1]):.0f} %"
-    print(f"load average at end: {os.getloadavg()[0]:.2f}{steal}")
+    print(f"load average at end: {os.getloadavg()[0]:.2f}{_steal(ticks0, ticks1)}")
+    if args.workers > 1:
+        _pooled(args, pols, out)
 
 
 if __name__ == "__main__":

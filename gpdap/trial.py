@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from gpdap.errors import ConfigError, DriverError, GpdapError, PolicyError, SafetyError
 from gpdap.kinematics import forward_kinematics
 from gpdap.kinematics.ik import POS_TOL, ROT_TOL, IKResult, KinematicsError, solve_ik
-from gpdap.kinematics.model import DH_A, DH_D, GRIPPER_STROKE, JOINT_LOWER, JOINT_UPPER, TCP_OFFSET
+from gpdap.kinematics.model import DH_A, DH_D, DH_THETA_OFFSET, GRIPPER_STROKE, JOINT_LOWER, JOINT_UPPER, TCP_OFFSET
 from gpdap.policy.base import Action, SceneInfo, clip_action
 from gpdap.policy.observation import build_observation
 from gpdap.policy.spec import PolicySpec
@@ -200,16 +200,81 @@ def reach_excess(T_base_tcp: np.ndarray, tcp_offset: float = TCP_OFFSET) -> floa
     return max(rho - _REACH[1], _REACH[0] - rho)
 
 
+_A2, _A3, _D4 = float(DH_A[2]), float(DH_A[3]), float(DH_D[3])
+_PHI34 = math.atan2(_D4, _A3)
+_OFF2, _OFF3 = float(DH_THETA_OFFSET[1]), float(DH_THETA_OFFSET[2])
+_LO, _HI = JOINT_LOWER.tolist(), JOINT_UPPER.tolist()
+# a pose IK could call a success lies within ~0.1 mm / 0.1 deg of an exact solution: away from the singular
+# configurations excluded below, that is within a few mrad in every joint; this margin is ~10x that
+LIMIT_MARGIN = 0.05  # [rad]
+
+
+def _limit_excess(v: float, j: int) -> float:
+    """How far [rad] angle ``v`` (or any 2 pi multiple of it) lies outside joint j's range, at best."""
+    v = math.atan2(math.sin(v), math.cos(v))
+    return min(max(_LO[j] - c, c - _HI[j], 0.0) for c in (v, v - 2.0 * math.pi, v + 2.0 * math.pi))
+
+
+def limits_exclude(T_base_tcp: np.ndarray, tcp_offset: float = TCP_OFFSET) -> bool:
+    """True when every exact joint solution of a TCP pose lies well outside the joint limits (by more than
+    ``LIMIT_MARGIN`` in some joint), so that no in-limit joint vector reaches it within IK's tolerance.
+
+    The PiPER's closed form (spherical wrist, as in :mod:`gpdap.kinematics.ik`) has at most 8 solutions:
+    two shoulder and two elbow branches for the wrist centre, two wrist flips. Near a singular
+    configuration (wrist centre near the J1 axis, elbow stretched, J5 near 0) the solutions are not
+    isolated and this returns False: IK decides. Also False for poses beyond the reach (see
+    :func:`reach_excess`)."""
+    T = np.asarray(T_base_tcp, float)
+    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = T[:3].tolist()
+    k = tcp_offset + _WRIST_BACK
+    wx, wy, wz = px - k * r02, py - k * r12, pz - k * r22  # wrist centre [m] base
+    rxy = math.hypot(wx, wy)
+    Y = _SHOULDER_Z - wz
+    K = (rxy * rxy + Y * Y - _A2 * _A2 - _L_FOREARM * _L_FOREARM) / (2.0 * _A2)
+    if not (rxy > 0.05 and abs(K) < 0.98 * _L_FOREARM):
+        return False
+    acos = math.acos(K / _L_FOREARM)
+    cols = ((r00, r10, r20), (r01, r11, r21), (r02, r12, r22))  # R columns (the flange's = the TCP's)
+
+    def dot(u, v):
+        return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+    q1a = math.atan2(wy, wx)
+    for q1, X in ((q1a, rxy), (q1a + math.pi, -rxy)):
+        if _limit_excess(q1, 0) > LIMIT_MARGIN:
+            continue
+        c1, s1 = math.cos(q1), math.sin(q1)
+        for th3 in (_PHI34 + acos, _PHI34 - acos):
+            c3, s3 = math.cos(th3), math.sin(th3)
+            x, y = _A2 + _A3 * c3 + _D4 * s3, _A3 * s3 - _D4 * c3
+            th2 = math.atan2(Y, X) - math.atan2(y, x)
+            if _limit_excess(th2 - _OFF2, 1) > LIMIT_MARGIN or _limit_excess(th3 - _OFF3, 2) > LIMIT_MARGIN:
+                continue
+            c23, s23 = math.cos(th2 + th3), math.sin(th2 + th3)
+            a, b, c = (c1 * c23, s1 * c23, -s23), (-c1 * s23, -s1 * s23, -c23), (-s1, c1, 0.0)
+            m02, m12, m22 = dot(a, cols[2]), dot(c, cols[2]), -dot(b, cols[2])
+            m20, m21 = -dot(b, cols[0]), -dot(b, cols[1])
+            s5 = math.hypot(m02, m12)
+            if s5 < 0.2:  # J5 near 0: J4 and J6 are not isolated
+                return False
+            for g in (1.0, -1.0):
+                q4, q5, q6 = math.atan2(g * m12, g * m02), math.atan2(g * s5, m22), math.atan2(g * m21, -g * m20)
+                if max(_limit_excess(q4, 3), _limit_excess(q5, 4), _limit_excess(q6, 5)) <= LIMIT_MARGIN:
+                    return False  # a solution in (or just outside) the limits: IK decides
+    return True
+
+
 def ik_in_reach(T_base_tcp, q_seed, **kwargs) -> IKResult:
-    """:func:`~gpdap.kinematics.ik.solve_ik`, with a cheap test first: a TCP pose whose wrist centre lies
-    farther from the shoulder than the arm reaches (by more than ``REACH_MARGIN``) fails at once, where
+    """:func:`~gpdap.kinematics.ik.solve_ik`, with cheap tests first: a TCP pose whose wrist centre lies
+    farther from the shoulder than the arm reaches (by more than ``REACH_MARGIN``), or whose every exact
+    solution lies well outside the joint limits (:func:`limits_exclude`), fails at once, where
     ``solve_ik`` would spend its DLS iterations and random restarts to fail (the feasibility searches
     below try many such poses). Same ``success`` as ``solve_ik``; on that early failure ``q`` is the seed
     (clipped to the limits), ``position_error`` a lower bound of the true one and ``iterations`` 0."""
     excess = reach_excess(T_base_tcp)
-    if excess > REACH_MARGIN:
+    if excess > REACH_MARGIN or (excess < -REACH_MARGIN and limits_exclude(T_base_tcp)):
         q = np.clip(np.asarray(q_seed, float).reshape(-1), JOINT_LOWER, JOINT_UPPER)
-        return IKResult(q=q, success=False, position_error=float(excess - REACH_MARGIN / 2),
+        return IKResult(q=q, success=False, position_error=float(max(0.0, excess - REACH_MARGIN / 2)),
                         rotation_error=float("nan"), iterations=0)
     return solve_ik(T_base_tcp, q_seed, **kwargs)
 

@@ -3,7 +3,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gpdap.kinematics import JOINT_LIMITS, forward_kinematics, solve_ik
-from gpdap.trial import REACH_MARGIN, ik_in_reach, reach_excess
+from gpdap.trial import REACH_MARGIN, ik_in_reach, limits_exclude, reach_excess
 
 
 def _random_q(rng, n):
@@ -51,3 +51,27 @@ def test_in_reach_poses_get_solve_iks_answer():
     T[:3, 3] += (w - [0, 0, 0.123]) / rho * (reach - rho + 0.5 * REACH_MARGIN)
     assert 0 < reach_excess(T) < REACH_MARGIN
     assert ik_in_reach(T, q, restarts=0).iterations > 0
+
+
+def test_limits_exclude_never_refuses_a_pose_of_an_in_limit_joint_vector():
+    rng = np.random.default_rng(6)
+    assert not any(limits_exclude(forward_kinematics(q)) for q in _random_q(rng, 1000))
+
+
+def test_poses_only_out_of_limit_joint_vectors_reach_fail_in_solve_ik_too():
+    """Poses of joint vectors pushed 0-0.12 rad past one limit (the hard case: just outside): whatever
+    limits_exclude refuses, solve_ik with restarts cannot reach either; and it does refuse some."""
+    rng = np.random.default_rng(7)
+    lo, hi = JOINT_LIMITS
+    refused = 0
+    for _ in range(250):
+        q = rng.uniform(lo, hi)
+        j = rng.integers(6)
+        q[j] = hi[j] + rng.uniform(0, 0.12) if rng.random() < 0.5 else lo[j] - rng.uniform(0, 0.12)
+        T = forward_kinematics(q)
+        if reach_excess(T) < -REACH_MARGIN and limits_exclude(T):
+            refused += 1
+            assert not solve_ik(T, np.clip(q, lo, hi), restarts=3).success
+            r = ik_in_reach(T, np.clip(q, lo, hi), restarts=3)
+            assert not r.success and r.iterations == 0
+    assert refused >= 30
