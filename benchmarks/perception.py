@@ -179,7 +179,10 @@ class MockPipeline:
         print("  per stage (median, 848x480): " + ", ".join(parts))
 
 
-def cloud_obstacles(points_base, roi, voxel=0.01, min_z=0.005):
+SEEN_VOXEL = 0.003  # [m] cube size of the seen scene in the arm check (--seen-voxel)
+
+
+def cloud_obstacles(points_base, roi, voxel=SEEN_VOXEL, min_z=0.005):
     """The seen scene outside the target's ROI as obstacle boxes: a ``voxel`` cube at the
     centroid of each occupied cell of the cloud (base frame, above the table). Perception only."""
     from gpdap.kinematics.collision import Obstacle
@@ -263,7 +266,7 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     if roi is not None:
         g = g[roi(g.translations)]
     pts_base = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
-    checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi))
+    checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi, voxel=SEEN_VOXEL))
     out = execute_best(world, g, target, q, checker)
     if os.environ.get("PERCEPTION_VERBOSE"):
         print(f"    {n_all} grasps, {len(g)} on the target: {out}")
@@ -349,8 +352,11 @@ def main():
     ap.add_argument("--scenes", type=int, default=20, help="medium-scene trials")
     ap.add_argument("--seed", type=int, default=0,
                     help="seed set: boxes and views from this seed, scenes generate_scene(seed 1000 + 100 * seed + i)")
+    ap.add_argument("--seen-voxel", type=float, default=SEEN_VOXEL,
+                    help="[m] cube size of the seen scene in the arm's collision check (was 0.01)")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
+    globals()["SEEN_VOXEL"] = args.seen_voxel
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:

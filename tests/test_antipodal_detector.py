@@ -170,3 +170,91 @@ def test_tilted_approach_variants_survive_nms():
         AntipodalConfig(tilts=(0.0, np.deg2rad(95.0)))
     with pytest.raises(ConfigError):
         AntipodalConfig(max_contacts=0)
+
+
+def test_turns_are_pitches_from_the_support_normal_and_grasps_are_centred():
+    # with the table known, every turned approach is a 5 deg multiple from straight down, and a
+    # grasp on the top face sits in the middle of the faces it closes on
+    size, yaw = (0.04, 0.05, 0.05), 0.3
+    pts, T = box_scene([(size, (0.0, 0.0), yaw)])
+    g = AntipodalDetector().detect(pts, support=plane_in_camera(T)).transform(T)
+    a, c = g.rotations[:, :, 0], g.rotations[:, :, 1]
+    closing_flat = np.abs(c[:, 2]) < 0.5  # the closing axis within 30 deg of the table
+    assert closing_flat.sum() >= 10
+    down = np.array([0.0, 0.0, -1.0])
+    u = down - (c @ down)[:, None] * c  # straight down, turned about the closing axis
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    turn = np.degrees(np.arccos(np.clip(np.sum(a * u, axis=1), -1.0, 1.0)))[closing_flat]
+    assert np.abs(turn - 5.0 * np.round(turn / 5.0)).max() < 1e-4  # [deg]
+    top = closing_flat & (g.translations[:, 2] > size[2] - 0.006)
+    local = (g.translations[top] - [0, 0, size[2]]) @ _rot_z(yaw)
+    assert top.sum() >= 5 and np.abs(local[0, :2]).max() < 0.006  # the best: the middle of the top face
+    # contacts on the top face, off-centre along the pads' height axis, move to its middle; a
+    # long box (beyond ``centre_window``) keeps them where they are
+    det = AntipodalDetector()
+    for length, moved in ((0.05, True), (0.12, False)):
+        pts, T = box_scene([((0.04, length, 0.05), (0.0, 0.0), yaw)])
+        P = (pts @ T[:3, :3].T + T[:3, 3])  # base frame is fine for this geometric step
+        P = P[P[:, 2] > 0.004]
+        from scipy.spatial import cKDTree
+        R = _rot_z(yaw)
+        off = np.array([-0.015, -0.005, 0.01, 0.018])
+        t = np.c_[np.zeros(4), off, np.full(4, 0.05)] @ R.T
+        a = np.tile([0.0, 0.0, -1.0], (4, 1))
+        c = np.tile(R[:, 0], (4, 1))
+        h = np.cross(a, c)
+        out = det._centre_along_height(P, cKDTree(P), t, a, c, h, np.full(4, 0.056), np.full(4, 0.02))
+        along = (out - [0, 0, 0.05]) @ R[:, 1]
+        if moved:
+            np.testing.assert_allclose(along, 0.0, atol=0.004)
+        else:
+            np.testing.assert_allclose(along, off, atol=1e-12)
+
+
+def test_a_neighbour_within_the_stroke_is_not_part_of_the_object():
+    # 40 mm box, a tall wall 25 mm beyond its +x face: the 70 mm stroke reaches the wall, yet the
+    # grasp across x is found (a finger fits the gap) and no finger touches the wall
+    size = (0.04, 0.06, 0.05)
+    wall = ((0.02, 0.08, 0.07), (0.02 + 0.025 + 0.01, 0.0), 0.0)
+    pts, T = box_scene([(size, (0.0, 0.0), 0.0), wall])
+    gb = AntipodalDetector().detect(pts).transform(T)
+    across_x = (np.abs(gb.rotations[:, 0, 1]) > 0.95) & (np.abs(gb.translations[:, 0]) < 0.01)
+    assert across_x.any()
+    assert gb.widths[across_x].max() < size[0] + 0.03
+    assert _fingers_hit(pts @ T[:3, :3].T + T[:3, 3], gb).max() == 0
+
+
+def test_the_all_turns_collision_filter_agrees_with_the_per_grasp_one():
+    # the vectorised filter (one neighbourhood for every turn) against the plain per-grasp check
+    size = (0.04, 0.05, 0.05)
+    walls = [((0.02, 0.06, 0.07), (x, 0.0), 0.0) for x in (-0.045, 0.05)]
+    pts, T = box_scene([(size, (0.0, 0.0), 0.2)] + walls)
+    det = AntipodalDetector()
+    det.detect(pts, support=plane_in_camera(T))  # sets the support plane used by both
+    rng = np.random.default_rng(0)
+    F = 40
+    yaw = rng.uniform(-np.pi, np.pi, F)  # closing axes near the table's plane, references near straight down
+    c_b = np.stack([np.cos(yaw), np.sin(yaw), rng.uniform(-0.2, 0.2, F)], axis=1)
+    c_b /= np.linalg.norm(c_b, axis=1, keepdims=True)
+    u_b = np.array([0.0, 0.0, -1.0]) + rng.normal(scale=0.2, size=(F, 3))
+    u_b -= np.sum(u_b * c_b, axis=1, keepdims=True) * c_b
+    u_b /= np.linalg.norm(u_b, axis=1, keepdims=True)
+    t_b = np.c_[rng.uniform(-0.06, 0.06, (F, 2)), rng.uniform(0.03, 0.06, F)]
+    R_cb = T[:3, :3].T  # base -> camera
+    c, u = c_b @ R_cb.T, u_b @ R_cb.T
+    hu = np.cross(u, c)
+    t = (t_b - T[:3, 3]) @ R_cb.T
+    width, depth = rng.uniform(0.03, 0.07, F), rng.choice(det.config.depths, F)
+    phi = np.asarray(det.config.tilts)
+    from gpdap.perception.antipodal import voxel_downsample
+    from scipy.spatial import cKDTree
+    Pc = voxel_downsample(pts, det.config.collision_voxel)
+    tree = cKDTree(Pc)
+    free = det._collision_free_turns(Pc, tree, u, c, hu, t, width, depth, phi)  # (F, T)
+    a = np.cos(phi)[None, :, None] * u[:, None] + np.sin(phi)[None, :, None] * hu[:, None]
+    h = np.cos(phi)[None, :, None] * hu[:, None] - np.sin(phi)[None, :, None] * u[:, None]
+    R = np.stack([a, np.broadcast_to(c[:, None], a.shape), h], axis=3).reshape(-1, 3, 3)
+    ref = det._collision_free(Pc, tree, R, np.repeat(t, phi.size, 0), np.repeat(width, phi.size),
+                              np.repeat(depth, phi.size)).reshape(F, -1)
+    np.testing.assert_array_equal(free, ref)
+    assert 0 < free.sum() < free.size  # both outcomes exercised

@@ -106,6 +106,30 @@ def test_matches_loop_reference_over_several_adds(seed):
     assert fusion.n_discarded > 0 and fusion.counts.max() > 3  # the test exercises both branches
 
 
+def test_many_grasps_per_voxel_and_far_apart_batches_match_the_loop():
+    # a detector's family: one centre, the approach turned about the closing axis in 5 deg steps
+    # (29 grasps in one voxel: as many passes), plus scattered grasps and a NaN row
+    rng = np.random.default_rng(7)
+    phi = np.deg2rad(np.arange(-70, 71, 5))
+    R = Rotation.from_rotvec(np.outer(phi, [0.0, 1.0, 0.0])).as_matrix() @ Rotation.from_euler("y", 180, degrees=True).as_matrix()
+    fam = GraspGroup.from_parts(rng.uniform(0.3, 1.0, phi.size), 0.05, R, np.tile([0.1031, 0.0022, 0.0401], (phi.size, 1)))
+    batch = fam.concatenate(_random_grasps(rng, 300, extent=0.02))
+    batch.array[5, 13] = np.nan  # ignored
+    fusion = GraspFusion(voxel_size=0.01)
+    fusion.add(batch)
+    fusion.add(fam)
+    ok = [r for r in batch.array.tolist() if np.isfinite(r).all()]
+    _compare(fusion, reference_fusion([ok, fam.array.tolist()], 0.01, np.deg2rad(30)))
+    assert fusion.counts.max() > 10
+    # centres kilometres apart take the general grouping path
+    far = _random_grasps(rng, 400)
+    far.array[:, 13:16] *= 5e4  # +-2.5 km: 5e5 voxels a side, too many for the dense sort key
+    far = far.concatenate(far[:50])  # some voxels hit twice
+    f2 = GraspFusion(voxel_size=0.01)
+    f2.add(far)
+    _compare(f2, reference_fusion([far.array.tolist()], 0.01, np.deg2rad(30)))
+
+
 def test_equal_scores_keep_input_order():
     rng = np.random.default_rng(5)
     g = _random_grasps(rng, 200, extent=0.01)

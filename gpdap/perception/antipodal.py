@@ -5,27 +5,34 @@ Pipeline, in the camera frame (points in metres):
 1. voxel-downsample the cloud; normals by PCA over the k nearest neighbours, turned towards the
    camera; a boundary vector per point (the offset of its neighbours' centroid in the tangent
    plane), which stands in for the normal of an unseen wall below a visible edge;
-2. find the dominant plane (RANSAC); when the rest of the cloud lies on the camera's side of it,
+2. find the dominant plane (RANSAC, refitted by least squares on its inliers); when the rest of the cloud lies on the camera's side of it,
    it is the support (table) and seeds are drawn from the other points only, while the collision
    filter still sees every point;
-3. seeds spread over the cloud (one per ``seed_spacing`` cell); at each, GPG-style frames:
-   approach = -normal, closing axes from a vote of the neighbours' normals and edge vectors (the
-   box's face directions and their perpendiculars), fingertips ``depths`` past the surface;
-4. per candidate: the points between the finger pads give the object's extent along the closing
-   axis (the grasp is re-centred on it; width = extent + 2 margins, within the 70 mm stroke) and
-   the two contact patches; each patch's quality is how far its normals sit inside the friction
-   cone (half-angle atan(mu)) around the closing axis, mapped to [0, 1]; the score is the
-   geometric mean of both sides times a contact-support factor;
-5. near-duplicate contact grasps (neighbouring seeds re-centre onto the same one) are merged and
-   the best ``max_contacts`` kept; each gets variants with the approach turned about the closing
-   axis (``tilts``, 0 to +-70 deg in 10 deg steps: same contacts, more ways for the arm to
-   reach; at the edge of the workspace only a few pitches do), scores scaled down by up to
-   ``view_weight`` the further the approach is from the camera's line of sight;
-6. a model-free collision filter, best candidates first: no cloud point inside either finger
-   or the palm (PiPER geometry from ``gpdap.kinematics.model``), and no finger or palm corner
-   below the support plane (the table is solid, though only its surface is seen); then NMS
-   (symmetric about the approach; its 8 deg rotation threshold is below the tilt step, so the
-   tilted variants survive) and the best ``max_grasps``, sorted by score.
+3. seeds spread over the cloud (one per ``seed_spacing`` cell); at each, GPG-style frames: approach = -normal, closing
+   axes from a vote of the neighbours' normals and edge vectors (weighted by nearness to the seed:
+   the seed's own object's face directions and their perpendiculars), fingertips ``depths`` past
+   the surface;
+4. per candidate: the points between the finger pads that form one run along the closing axis
+   with the seed (a neighbour beyond a gap is not part of the object) give its extent (the grasp
+   is re-centred on it; width = extent + 2 margins, within the 70 mm stroke) and the two contact
+   patches; each patch's quality is how far its normals sit inside the friction cone (half-angle
+   atan(mu)) around the closing axis, mapped to [0, 1]; the score is the geometric mean of both
+   sides times a contact-support factor;
+5. near-duplicate contact grasps (neighbouring seeds re-centre onto the same one) are merged, the
+   best ``max_contacts`` kept and each centred along the pads' height axis on the object's extent
+   (when it is shorter than ``centre_window``); one *family* per contact centre and closing axis
+   (NMS at ``nms_translation`` / ``nms_rotation``): the approach turned about the closing axis by
+   every ``tilts`` angle (0 to +-70 deg in 5 deg steps, counted from the support's downward
+   normal: pitches from the vertical), same contacts, more ways for the arm to reach (at the edge
+   of the workspace only a 5-15 deg window of pitches both reaches and clears the neighbours);
+6. a model-free collision filter of every family at every turn at once (a turn about the closing
+   axis keeps each gripper point at its distance from the grasp centre, so one neighbourhood
+   serves all turns): no cloud point inside either finger or the palm (PiPER geometry from
+   ``gpdap.kinematics.model``), and no finger or palm corner below the support plane (the table
+   is solid, though only its surface is seen; its own points are left to this rule). Each free
+   turn is a grasp, scored by its contact quality scaled down by up to ``view_weight`` the further
+   the approach is from the camera's line of sight (what the fingers pass was seen); the best
+   ``max_grasps``, sorted by score.
 
 Pass the table plane with ``detect(..., support=plane_in_camera(T_base_cam))`` when the cloud
 was cropped above the table, so the filter still keeps the fingers out of it.
@@ -67,6 +74,8 @@ class AntipodalConfig:
     finger_length: float = 0.075  # [m] fingertip to palm
     palm_size: tuple[float, float, float] = (0.09, 0.11, 0.06)  # [m] along approach, closing, height
     min_points: int = 6  # points between the pads
+    surface_tol: float = 0.001  # [m] cloud points this close inside a finger or palm surface do not count
+    centre_window: float = 0.07  # [m] objects shorter than this along the pads' height axis get centred grasps
     gap_bin: float = 0.004  # [m] two empty cells of this size along the closing axis end the object
     support_plane: bool = True
     plane_tol: float = 0.004  # [m]
@@ -276,6 +285,8 @@ class AntipodalDetector:
         # near-duplicates (neighbouring seeds re-centre onto the same grasp) are merged, the best
         # ``max_contacts`` kept, then one family per contact centre and closing axis (NMS)
         keep = _dedup_parts(score, t, a0, c, cfg.dedup_translation, cfg.dedup_rotation)[: cfg.max_contacts]
+        t = t.copy()
+        t[keep] = self._centre_along_height(P, tree, t[keep], a0[keep], c[keep], h[keep], width[keep], depth[keep])
         keep = keep[_family_nms(t[keep], c[keep], cfg.nms_translation, cfg.nms_rotation)]
         score, width, depth, a0, c, t = score[keep], width[keep], depth[keep], a0[keep], c[keep], t[keep]
         # GPG-style variants: the approach turned about the closing axis keeps the same contacts
@@ -360,7 +371,7 @@ class AntipodalDetector:
         cfg = self.config
         if len(t) == 0:
             return np.zeros(0, dtype=bool)
-        eps = 0.001  # [m] points this close to a surface do not count
+        eps = cfg.surface_tol  # [m] points this close to a surface do not count
         pa, pc, ph = cfg.palm_size
         d = depth[:, None]
         root = d - cfg.finger_length  # where the fingers meet the palm
@@ -373,7 +384,7 @@ class AntipodalDetector:
         hw = (width / 2)[:, None]
         finger = ((x > root) & (x < d - eps) & (z < cfg.finger_height / 2 - eps)
                   & (yy > hw + eps) & (yy < hw + cfg.finger_thickness))
-        palm = (x <= root) & (x > back) & (yy < pc / 2) & (z < ph / 2)
+        palm = (x <= root) & (x > back + eps) & (yy < pc / 2 - eps) & (z < ph / 2 - eps)
         free = ~np.any((finger | palm) & valid, axis=1)
         if self._plane is not None:  # the support is solid: fingers and palm stay above it
             n, o = self._plane
@@ -391,6 +402,49 @@ class AntipodalDetector:
         return free
 
 
+    def _centre_along_height(self, P, tree, t, a, c, h, width, depth):
+        """Grasp centres (G, 3) moved along the height axis ``h`` to the middle of the object
+        between the pads (the run of points along h that holds the centre, within the depth
+        range and the opening; a gap of two empty ``gap_bin`` cells ends it), where that run is
+        shorter than ``centre_window``: the pads then sit in the middle of the faces they
+        close on, with the most clearance on both sides. Longer objects keep their centre."""
+        cfg = self.config
+        G = len(t)
+        if G == 0 or cfg.centre_window <= 0:
+            return t
+        zwin = cfg.centre_window  # the run may lie to one side of the centre
+        lo_x = depth - cfg.pad_length
+        r = float(np.sqrt(zwin ** 2 + (cfg.stroke / 2) ** 2 + cfg.pad_length ** 2))
+        nn, valid = _padded_ball(tree, t, r)
+        d = P[nn] - t[:, None, :]  # (G, K, 3)
+        x = np.einsum("gkj,gj->gk", d, a)
+        y = np.einsum("gkj,gj->gk", d, c)
+        z = np.einsum("gkj,gj->gk", d, h)
+        m = valid & (x >= lo_x[:, None]) & (x <= depth[:, None]) & (np.abs(y) <= (width / 2)[:, None]) & (np.abs(z) <= zwin)
+        nb = int(np.ceil(zwin / cfg.gap_bin))
+        nbins = 2 * nb + 1
+        gi, ki = np.nonzero(m)
+        bi = np.clip(np.rint(z[gi, ki] / cfg.gap_bin).astype(np.int64) + nb, 0, nbins - 1)
+        occ = np.zeros(G * nbins, dtype=bool)
+        occ[gi * nbins + bi] = True
+        occ = occ.reshape(G, nbins)
+        gap = np.zeros((G, nbins + 1), dtype=bool)  # gap[:, j]: bins j and j + 1 empty
+        gap[:, :-2] = ~occ[:, :-1] & ~occ[:, 1:]
+        gap[:, -2:] = True
+        hi = nb + np.argmax(gap[:, nb:], axis=1) - 1
+        left = gap[:, : nb - 1][:, ::-1]
+        lo = np.where(left.any(axis=1), nb - np.argmax(left, axis=1), -1)
+        # a run that reaches the window's edge is a longer object: leave it
+        ok = occ[:, nb] & (lo > 0) & (hi < nbins - 1) & ((hi - lo) * cfg.gap_bin <= cfg.centre_window)
+        run = (bi >= lo[gi]) & (bi <= hi[gi])
+        zz = z[gi, ki]
+        zmax = np.full(G, -np.inf)
+        zmin = np.full(G, np.inf)
+        np.maximum.at(zmax, gi[run], zz[run])
+        np.minimum.at(zmin, gi[run], zz[run])
+        shift = np.where(ok & np.isfinite(zmax) & np.isfinite(zmin), (zmax + zmin) / 2, 0.0)
+        return t + shift[:, None] * h
+
     def _collision_free_turns(self, P, tree, u, c, hu, t, width, depth, phi):
         """(F, T) bool: for each contact family (reference approach ``u``, closing ``c``, ``hu`` =
         u x c, centre ``t``; (F, 3) each) and each turn ``phi`` (T,) [rad] of the approach about
@@ -404,7 +458,7 @@ class AntipodalDetector:
         F, T = len(t), len(phi)
         if F == 0:
             return np.zeros((0, T), dtype=bool)
-        eps = 0.001  # [m] points this close to a surface do not count
+        eps = cfg.surface_tol  # [m] points this close to a surface do not count
         pa, pc, ph = cfg.palm_size
         fh, ft = cfg.finger_height / 2, cfg.finger_thickness
         root = depth - cfg.finger_length  # (F,) where the fingers meet the palm (< 0)
@@ -431,7 +485,7 @@ class AntipodalDetector:
                 z = np.abs(ze * cp - xe * sp)  # along each turned height axis
                 rf, df, bf = root[fe, None], depth[fe, None], back[fe, None]
                 finger = in_slab[fe, ke][:, None] & (x > rf) & (x < df - eps) & (z < fh - eps)
-                palm = (y[fe, ke] < pc / 2)[:, None] & (x <= rf) & (x > bf) & (z < ph / 2)
+                palm = (y[fe, ke] < pc / 2 - eps)[:, None] & (x <= rf) & (x > bf + eps) & (z < ph / 2 - eps)
                 ee, te = np.nonzero(finger | palm)
                 free.ravel()[fe[ee] * T + te] = False
         if self._plane is not None:  # the support is solid: fingers and palm stay above it

@@ -30,6 +30,7 @@ from gpdap.errors import ConfigError
 from gpdap.perception.grasps import GRASP_COLUMNS, GraspGroup
 
 _KEY_BITS = 21
+_FLIP_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0])  # q (w, x, y, z) -> (-x, w, z, -y), with the column swap
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 
 
@@ -49,23 +50,22 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     hard = np.flatnonzero(1.0 + tr < 0.25)
     if hard.size:
         q[hard] = _shepperd(m[hard])
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    return q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
 
 
 def _shepperd(m: np.ndarray) -> np.ndarray:
-    """(N, 9) row-major rotations -> (N, 4) unnormalised quaternions, largest component first."""
+    """(N, 9) row-major rotations with trace < -0.75 -> (N, 4) unnormalised quaternions from the
+    largest of x, y, z (Shepperd's choice; with such a trace w is never the largest)."""
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.ascontiguousarray(m.T)
-    n = m00.shape[0]
-    cand = np.empty((4, 4, n))  # the four solutions, each scaled by 4 * (its largest component)
-    a, b, c, d = m21 - m12, m02 - m20, m10 - m01, m01 + m10
-    e, f = m02 + m20, m12 + m21
-    cand[0] = 1.0 + m00 + m11 + m22, a, b, c
-    cand[1] = a, 1.0 + m00 - m11 - m22, d, e
-    cand[2] = b, d, 1.0 - m00 + m11 - m22, f
-    cand[3] = c, e, f, 1.0 - m00 - m11 + m22
-    big = np.maximum(np.maximum(m00, m11), m22)
-    case = np.where(m00 + m11 + m22 >= big, 0, np.where(m00 == big, 1, np.where(m11 == big, 2, 3)))
-    return cand[case, :, np.arange(n)]
+    cx = (m00 >= m11) & (m00 >= m22)
+    cy = ~cx & (m11 >= m22)
+    d, e, f = m01 + m10, m02 + m20, m12 + m21
+    out = np.empty((4, m.shape[0]))
+    out[0] = np.where(cx, m21 - m12, np.where(cy, m02 - m20, m10 - m01))
+    out[1] = np.where(cx, 1.0 + m00 - m11 - m22, np.where(cy, d, e))
+    out[2] = np.where(cx, d, np.where(cy, 1.0 - m00 + m11 - m22, f))
+    out[3] = np.where(cx, e, np.where(cy, f, 1.0 - m00 - m11 + m22))
+    return out.T
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -106,7 +106,11 @@ def slerp(q0: np.ndarray, q1: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def voxel_keys(translations: np.ndarray, voxel_size: float) -> np.ndarray:
     """(N, 3) [m] -> (N,) int64 keys of ``floor(t / voxel_size)``."""
-    ijk = np.floor(np.asarray(translations, dtype=np.float64) / voxel_size).astype(np.int64)
+    return _ijk_keys(np.floor(np.asarray(translations, dtype=np.float64) / voxel_size).astype(np.int64), voxel_size)
+
+
+def _ijk_keys(ijk: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(N, 3) int64 voxel indices -> (N,) int64 keys, ordered as (i, j, k) lexicographically."""
     if ijk.size and np.abs(ijk).max() >= _KEY_OFFSET:
         raise ConfigError(f"grasp centres must lie within {_KEY_OFFSET * voxel_size:.0f} m of the origin")
     u = ijk + _KEY_OFFSET
@@ -154,26 +158,37 @@ class GraspFusion:
     def add(self, grasps: GraspGroup) -> None:
         """Fuse grasps given in the base frame."""
         g = grasps.array if isinstance(grasps, GraspGroup) else GraspGroup(grasps).array
-        ok = np.isfinite(g).all(axis=1) & (g[:, 0] > 0)
+        # a row with a NaN or inf sums to one (finite grasp values cannot overflow the sum)
+        ok = np.isfinite(g @ np.ones(g.shape[1])) & (g[:, 0] > 0)
         if not ok.all():
             g = g[ok]
         n = g.shape[0]
         if n == 0:
             return
-        order = np.argsort(-g[:, 0])  # descending score, ties in input order:
-        ss = g[order, 0]
+        s = g[:, 0]
+        order = np.argsort(-s)  # descending score, ties in input order:
+        ss = s[order]
         if np.any(ss[1:] == ss[:-1]):  # quicksort is only trusted without ties
-            order = np.argsort(-g[:, 0], kind="stable")
-        g = g[order]
-        s, t, whd = g[:, 0], g[:, 13:16], g[:, 1:4]
+            order = np.argsort(-s, kind="stable")
+        score_rank = np.empty(n, dtype=np.int64)
+        score_rank[order] = np.arange(n)
+        t, whd = g[:, 13:16], g[:, 1:4]
         q = matrix_to_quat(g[:, 4:13])
-        keys = voxel_keys(t, self.voxel_size)
-        ukeys, inv = np.unique(keys, return_inverse=True)
-        idx = np.arange(n)
-        by_group = np.argsort(inv * n + idx)  # grouped by voxel, score order kept within
-        sizes = np.bincount(inv)
-        rank = np.empty(n, dtype=np.int64)  # position of each grasp within its voxel's batch
-        rank[by_group] = idx - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        ijk = np.floor(t.T / self.voxel_size).astype(np.int64)  # (3, n)
+        keys = _ijk_keys(ijk.T, self.voxel_size)
+        # one sort groups the grasps by voxel with score order kept within: a key dense over the
+        # batch's bounding box, times n, plus the score rank (unique, so quicksort is exact)
+        lo = ijk.min(axis=1)
+        span = ijk.max(axis=1) - lo + 1
+        if float(span[0]) * float(span[1]) * float(span[2]) * n < 2.0 ** 62:
+            dense = ((ijk[0] - lo[0]) * span[1] + (ijk[1] - lo[1])) * span[2] + (ijk[2] - lo[2])
+            by_group = np.argsort(dense * n + score_rank)
+        else:  # a batch spread over kilometres: the general path
+            by_group = np.lexsort((score_rank, keys))
+        kg = keys[by_group]  # sorted: both keys order voxels by (i, j, k)
+        starts = np.flatnonzero(np.r_[True, kg[1:] != kg[:-1]])
+        ukeys = kg[starts]
+        sizes = np.diff(np.r_[starts, n])
         # voxel index of each unique key; unseen keys become new voxels
         M = self._n
         at = np.searchsorted(self._skeys, ukeys)
@@ -187,10 +202,10 @@ class GraspFusion:
         fresh = np.flatnonzero(~found)
         self._grow(fresh.size)
         uvox[fresh] = M + np.arange(fresh.size)
-        vox = uvox[inv]  # (n,) voxel of each grasp
-        init = (rank == 0) & ~found[inv]  # an empty voxel takes its best grasp
-        gi = np.flatnonzero(init)
-        vi = vox[gi]
+        vox = np.empty(n, dtype=np.int64)  # (n,) voxel of each grasp
+        vox[by_group] = np.repeat(uvox, sizes)
+        gi = by_group[starts[fresh]]  # an empty voxel takes its best grasp
+        vi = uvox[fresh]
         self._pos[vi] = t[gi]
         self._quat[vi] = q[gi]
         self._acc[vi] = s[gi]
@@ -201,37 +216,66 @@ class GraspFusion:
         if fresh.size:
             self._skeys = np.insert(self._skeys, at[fresh], ukeys[fresh])
             self._sorted = np.insert(self._sorted, at[fresh], uvox[fresh])
-        # the rest, one rank at a time: within a pass every grasp has its own voxel
-        rest = np.flatnonzero(~init)
-        if rest.size:
-            rest = rest[np.argsort(rank[rest] * n + rest)]
-            rr = rank[rest]
-            bounds = np.searchsorted(rr, np.arange(rr[-1] + 2))
-            for r in range(len(bounds) - 1):
-                if bounds[r + 1] > bounds[r]:
-                    self._fuse(rest[bounds[r]:bounds[r + 1]], vox, s, t, q, whd)
+        # the rest, one rank at a time (the r-th best grasp of every voxel that has one): within
+        # a pass every grasp has its own voxel. The passes run the angle gate and eq. 2 (which
+        # depend on the order) and keep the running accumulated score; eq. 1 and the weighted
+        # sums are then the score-weighted means of what each voxel took in, in one step
+        taken = []
+        acc0 = self._acc[: self._n].copy()
+        active = np.flatnonzero(found | (sizes > 1))  # voxels with grasps still to fuse
+        for r in range(int(sizes.max())):
+            active = active[sizes[active] > r]
+            sel = active if r else active[found[active]]  # rank 0 of a fresh voxel was its start
+            if sel.size:
+                taken.append(self._fuse(by_group[starts[sel] + r], vox, s, q))
+        if taken:
+            gi = np.concatenate(taken)
+            vi, sj = vox[gi], s[gi]
+            touched = np.unique(vi)
+            local = np.searchsorted(touched, vi)
+            m = touched.size
+            ssum = np.bincount(local, sj, m)
+            a0 = acc0[touched]
+            for k in range(3):  # eq. 1: (s_i p_i + sum s_j p_j) / (s_i + sum s_j)
+                self._pos[touched, k] = (a0 * self._pos[touched, k] + np.bincount(local, sj * t[gi, k], m)) / (a0 + ssum)
+                self._wsum[touched, k] += np.bincount(local, sj * whd[gi, k], m)
+            self._count[touched] += np.bincount(local, minlength=m)
 
-    def _fuse(self, gi, vox, s, t, q, whd) -> None:
+    def _fuse(self, gi, vox, s, q) -> np.ndarray:
+        """One pass: the angle gate and eq. 2 for grasps ``gi`` (one per voxel); returns those taken.
+        (:func:`slerp` written out, sharing the gate's dot product.)"""
         vi = vox[gi]
         qi, qj = self._quat[vi], q[gi]
-        qf = flip_about_approach(qj)
-        d, df = np.sum(qi * qj, axis=1), np.sum(qi * qf, axis=1)
+        qf = qj[:, [1, 0, 3, 2]] * _FLIP_SIGNS  # flip_about_approach: (-x, w, z, -y)
+        d = np.einsum("ij,ij->i", qi, qj)
+        df = np.einsum("ij,ij->i", qi, qf)
         use_f = np.abs(df) > np.abs(d)
-        qj = np.where(use_f[:, None], qf, qj)
-        d = np.abs(np.where(use_f, df, d))
-        theta = 2.0 * np.arccos(np.clip(d, 0.0, 1.0))  # rotation angle [rad]
-        ok = theta <= self.max_angle
-        self.n_discarded += int(np.count_nonzero(~ok))
-        gi, vi, qi, qj = gi[ok], vi[ok], qi[ok], qj[ok]
+        d = np.where(use_f, df, d)
+        qj = np.where(use_f[:, None], qf, qj) * np.where(d < 0.0, -1.0, 1.0)[:, None]  # shorter arc
+        half = np.arccos(np.clip(np.abs(d), 0.0, 1.0))  # half the rotation angle
+        ok = 2.0 * half <= self.max_angle
+        if not ok.all():
+            self.n_discarded += int(ok.size - np.count_nonzero(ok))
+            gi, vi, qi, qj, half = gi[ok], vi[ok], qi[ok], qj[ok], half[ok]
         if gi.size == 0:
-            return
+            return gi
         si, sj = self._acc[vi], s[gi]
         tot = si + sj
-        self._pos[vi] = (si[:, None] * self._pos[vi] + sj[:, None] * t[gi]) / tot[:, None]  # eq. 1
+        f = sj / tot  # eq. 2: SLERP from q_i towards q_j by s_j / (s_i + s_j)
+        sin_half = np.sin(half)
+        small = sin_half < 1e-9
+        safe = np.where(small, 1.0, sin_half)
+        w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
+        w1 = np.where(small, f, np.sin(f * half) / safe)
+        out = w0[:, None] * qi + w1[:, None] * qj
+        self._quat[vi] = out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+        self._acc[vi] = tot
+        return gi
+        si, sj = self._acc[vi], s[gi]
+        tot = si + sj
         self._quat[vi] = slerp(qi, qj, sj / tot)  # eq. 2
         self._acc[vi] = tot
-        self._count[vi] += 1
-        self._wsum[vi] += sj[:, None] * whd[gi]
+        return gi
 
     # --- results --------------------------------------------------------------------------------
     @property
