@@ -12,8 +12,10 @@ Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
     reset module deems reachable. Also printed: how often the very first grasp was that one;
   * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm) from a
     view where the target is >= 80 % visible, skipping also the grasps whose arm (pre-grasp and
-    grasp configurations) would hit the seen scene: the cloud outside that box, as 1 cm cubes in
-    a CollisionChecker. Outcome codes: lifted / dropped / missed / collision (grasp-and-lift),
+    grasp configurations) would hit the seen scene: the cloud outside that box, as 3 mm cubes
+    (``--seen-voxel``; 1 cm cubes swell the neighbours by up to ~5 mm, while the few feasible
+    grasps at the edge of the reach pass within millimetres of them, 0.7 mm in one scene
+    inspected) in a CollisionChecker. Outcome codes: lifted / dropped / missed / collision (grasp-and-lift),
     ik_failed (no grasp on the target reachable), arm_collides (reachable ones all blocked),
     no_grasp, no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
     The ground-truth reference (``sim_mock.graspability``) is printed beside it, never used.

@@ -22,6 +22,7 @@ Vectorised: voxels are independent, so each pass fuses at most one new grasp int
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,7 @@ from gpdap.errors import ConfigError
 from gpdap.perception.grasps import GRASP_COLUMNS, GraspGroup
 
 _KEY_BITS = 21
+_SCALAR_TAIL = 8  # passes over at most this many voxels run as a plain loop
 _FLIP_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0])  # q (w, x, y, z) -> (-x, w, z, -y), with the column swap
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 
@@ -226,20 +228,59 @@ class GraspFusion:
         for r in range(int(sizes.max())):
             active = active[sizes[active] > r]
             sel = active if r else active[found[active]]  # rank 0 of a fresh voxel was its start
-            if sel.size:
+            if sel.size > _SCALAR_TAIL:
                 taken.append(self._fuse(by_group[starts[sel] + r], vox, s, q))
+            elif sel.size:  # a few voxels left with many grasps (a detector's turned approaches):
+                taken.append(self._fuse_scalar(by_group, starts[sel], sizes[sel], r, vox, s, q))
+                break  # a plain loop costs less than a pass per rank
         if taken:
             gi = np.concatenate(taken)
             vi, sj = vox[gi], s[gi]
-            touched = np.unique(vi)
-            local = np.searchsorted(touched, vi)
-            m = touched.size
-            ssum = np.bincount(local, sj, m)
+            m = self._n
+            cnt = np.bincount(vi, minlength=m)
+            touched = np.flatnonzero(cnt)
+            ssum = np.bincount(vi, sj, m)[touched]
             a0 = acc0[touched]
             for k in range(3):  # eq. 1: (s_i p_i + sum s_j p_j) / (s_i + sum s_j)
-                self._pos[touched, k] = (a0 * self._pos[touched, k] + np.bincount(local, sj * t[gi, k], m)) / (a0 + ssum)
-                self._wsum[touched, k] += np.bincount(local, sj * whd[gi, k], m)
-            self._count[touched] += np.bincount(local, minlength=m)
+                self._pos[touched, k] = (a0 * self._pos[touched, k] + np.bincount(vi, sj * t[gi, k], m)[touched]) / (a0 + ssum)
+                self._wsum[touched, k] += np.bincount(vi, sj * whd[gi, k], m)[touched]
+            self._count[touched] += cnt[touched]
+
+    def _fuse_scalar(self, by_group, starts, sizes, r, vox, s, q) -> np.ndarray:
+        """:meth:`_fuse` for the grasps of rank >= r of a few voxels, voxel by voxel in rank order."""
+        max_angle = self.max_angle
+        out = []
+        for st, sz in zip(starts.tolist(), sizes.tolist()):
+            v = int(vox[by_group[st]])
+            w0, x0, y0, z0 = self._quat[v].tolist()
+            acc = float(self._acc[v])
+            for gi in by_group[st + r: st + sz].tolist():
+                w1, x1, y1, z1 = q[gi].tolist()
+                d = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+                df = -w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1
+                if abs(df) > abs(d):  # turned 180 deg about the approach: (-x, w, z, -y)
+                    w1, x1, y1, z1, d = -x1, w1, z1, -y1, df
+                if d < 0.0:  # shorter arc
+                    w1, x1, y1, z1, d = -w1, -x1, -y1, -z1, -d
+                half = math.acos(min(d, 1.0))
+                if 2.0 * half > max_angle:
+                    self.n_discarded += 1
+                    continue
+                sj = float(s[gi])
+                f = sj / (acc + sj)
+                sin_half = math.sin(half)
+                if sin_half < 1e-9:
+                    a, b = 1.0 - f, f
+                else:
+                    a, b = math.sin((1.0 - f) * half) / sin_half, math.sin(f * half) / sin_half
+                w0, x0, y0, z0 = a * w0 + b * w1, a * x0 + b * x1, a * y0 + b * y1, a * z0 + b * z1
+                nrm = math.sqrt(w0 * w0 + x0 * x0 + y0 * y0 + z0 * z0)
+                w0, x0, y0, z0 = w0 / nrm, x0 / nrm, y0 / nrm, z0 / nrm
+                acc += sj
+                out.append(gi)
+            self._quat[v] = (w0, x0, y0, z0)
+            self._acc[v] = acc
+        return np.asarray(out, dtype=np.int64)
 
     def _fuse(self, gi, vox, s, q) -> np.ndarray:
         """One pass: the angle gate and eq. 2 for grasps ``gi`` (one per voxel); returns those taken.
