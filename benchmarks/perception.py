@@ -198,7 +198,10 @@ def cloud_obstacles(points_base, roi, voxel=SEEN_VOXEL, min_z=0.005):
     return [Obstacle.from_box(c, (voxel,) * 3, name=f"cloud{i}") for i, c in enumerate(voxel_downsample(p, voxel))]
 
 
-def execute_best(world, grasps, target, q_view, checker=None, max_tries=100):
+MAX_TRIES = 400  # grasps tried per trial, best first (--max-tries; the detector returns at most 400)
+
+
+def execute_best(world, grasps, target, q_view, checker=None, max_tries=None):
     """The best-scoring grasp the arm can execute, run through ``sim_mock.metrics.grasp_and_lift``:
     IK of the 8 cm pre-grasp (seeded at the view) and of the grasp (seeded at the pre-grasp),
     either symmetric reading, and, with ``checker`` (a CollisionChecker holding the seen scene),
@@ -210,6 +213,7 @@ def execute_best(world, grasps, target, q_view, checker=None, max_tries=100):
     from sim_mock.metrics import grasp_and_lift
 
     blocked = False
+    max_tries = MAX_TRIES if max_tries is None else max_tries
     for i in range(min(len(grasps), max_tries)):
         R, t, d, w = grasps.rotations[i], grasps.translations[i], grasps.depths[i], grasps.widths[i]
         for Ri in (R, R @ FLIP_APPROACH):
@@ -356,9 +360,11 @@ def main():
                     help="seed set: boxes and views from this seed, scenes generate_scene(seed 1000 + 100 * seed + i)")
     ap.add_argument("--seen-voxel", type=float, default=SEEN_VOXEL,
                     help="[m] cube size of the seen scene in the arm's collision check (was 0.01)")
+    ap.add_argument("--max-tries", type=int, default=MAX_TRIES, help="grasps tried per trial, best first (was 100)")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
     globals()["SEEN_VOXEL"] = args.seen_voxel
+    globals()["MAX_TRIES"] = args.max_tries
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:
