@@ -255,18 +255,17 @@ class AntipodalDetector:
         ca, sa = np.cos(ang), np.sin(ang)
         A = ang.shape[1]
         lo, hi = min(cfg.depths) - cfg.pad_length, max(cfg.depths)
-        ps, pk = np.nonzero(valid & (x >= lo) & (x <= hi))
-        pu, pv = u[ps, pk], v[ps, pk]
-        py = ca[ps] * pu[:, None] + sa[ps] * pv[:, None]  # (E, A) along closing
-        pz = ca[ps] * pv[:, None] - sa[ps] * pu[:, None]  # (E, A) along height
-        e, pa = np.nonzero((np.abs(pz) <= cfg.finger_height / 2) & (np.abs(py) <= cfg.stroke / 2))
-        s_, k_ = ps[e], pk[e]
-        y_, z_, x_ = py[e, pa], pz[e, pa], x[s_, k_]
+        py = ca[:, :, None] * u[:, None, :] + sa[:, :, None] * v[:, None, :]  # (S, A, K) along closing
+        pz = ca[:, :, None] * v[:, None, :] - sa[:, :, None] * u[:, None, :]  # (S, A, K) along height
+        inside = ((valid & (x >= lo) & (x <= hi))[:, None, :] & (np.abs(pz) <= cfg.finger_height / 2)
+                  & (np.abs(py) <= cfg.stroke / 2))
+        s_, pa, k_ = np.nonzero(inside)  # ordered by candidate (seed, angle)
+        y_, z_, x_ = py[s_, pa, k_], pz[s_, pa, k_], x[s_, k_]
         cs, ss = ca[s_, pa], sa[s_, pa]
         align = np.maximum(np.abs(cs * nu[s_, k_] + ss * nv[s_, k_]), np.abs(cs * bu[s_, k_] + ss * bv[s_, k_]))
-        cand = s_ * A + pa  # pairs come out ordered by seed; order by candidate
-        order = np.argsort(cand, kind="stable")
-        cand, y_, z_, x_, align = cand[order], y_[order], z_[order], x_[order], align[order]
+        cand = s_ * A + pa
+        m = _object_run(cand, y_, cfg.stroke, cfg.gap_bin)  # the seed's object along the closing axis
+        cand, y_, z_, x_, align = cand[m], y_[m], z_[m], x_[m], align[m]
         parts = []  # per depth: the contact grasps (tilt 0)
         for d in cfg.depths:
             m = (x_ >= d - cfg.pad_length) & (x_ <= d)
@@ -314,32 +313,9 @@ class AntipodalDetector:
         return g.sort()[: cfg.max_grasps]
 
     def _contacts(self, cd, yd, zd, ad, d):
-        """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted).
-
-        The object is the run of points along the closing axis that holds the seed (y = 0): a gap
-        of two empty ``gap_bin`` cells ends it, so a neighbour within the stroke does not count
-        as part of the object (whether a finger fits into the gap is the collision filter's call)."""
+        """Contact analysis of the pad-zone points, grouped by candidate id ``cd`` (sorted)."""
         cfg = self.config
         starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]])
-        nb = int(np.ceil(cfg.stroke / 2 / cfg.gap_bin))
-        nbins = 2 * nb + 1
-        seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, cd.size]))
-        bi = np.clip(np.rint(yd / cfg.gap_bin).astype(np.int64) + nb, 0, nbins - 1)
-        occ = np.zeros(starts.size * nbins, dtype=bool)
-        occ[seg * nbins + bi] = True
-        occ = occ.reshape(-1, nbins)
-        gap = np.zeros((starts.size, nbins + 1), dtype=bool)  # gap[:, j]: bins j and j + 1 empty
-        gap[:, :-2] = ~occ[:, :-1] & ~occ[:, 1:]
-        gap[:, -2:] = True  # beyond the stroke
-        hi = nb + np.argmax(gap[:, nb:], axis=1) - 1  # last bin of the run
-        left = gap[:, : nb - 1][:, ::-1]  # gap at j = nb - 2, nb - 3, ...
-        lo = np.where(left.any(axis=1), nb - np.argmax(left, axis=1), 0)  # first bin of the run
-        m = (bi >= lo[seg]) & (bi <= hi[seg])
-        if not m.all():
-            cd, yd, zd, ad = cd[m], yd[m], zd[m], ad[m]
-            starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]]) if cd.size else np.zeros(0, dtype=np.int64)
-        if cd.size == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
         ids = cd[starts]
         npts = np.diff(np.r_[starts, cd.size])
         ymax = np.maximum.reduceat(yd, starts)
@@ -505,6 +481,30 @@ class AntipodalDetector:
                       + (ly * (c @ n)[:, None])[:, None, :] + lz[:, None, :] * nz[:, :, None])  # (F, T, 16)
             free &= np.all(height > 0.002, axis=2)
         return free
+
+
+def _object_run(cd: np.ndarray, yd: np.ndarray, stroke: float, cell: float) -> np.ndarray:
+    """(E,) bool over pad-zone points grouped by candidate ``cd`` (sorted), at ``yd`` along the
+    closing axis from the seed: the run of points that holds the seed (y = 0). A gap of two empty
+    ``cell`` cells ends it, so a neighbour within the stroke is not part of the object (whether a
+    finger fits into the gap is the collision filter's call)."""
+    if cd.size == 0:
+        return np.zeros(0, dtype=bool)
+    starts = np.flatnonzero(np.r_[True, cd[1:] != cd[:-1]])
+    nb = int(np.ceil(stroke / 2 / cell))
+    nbins = 2 * nb + 1
+    seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, cd.size]))
+    bi = np.clip(np.rint(yd / cell).astype(np.int64) + nb, 0, nbins - 1)
+    occ = np.zeros(starts.size * nbins, dtype=bool)
+    occ[seg * nbins + bi] = True
+    occ = occ.reshape(-1, nbins)
+    gap = np.zeros((starts.size, nbins + 1), dtype=bool)  # gap[:, j]: bins j and j + 1 empty
+    gap[:, :-2] = ~occ[:, :-1] & ~occ[:, 1:]
+    gap[:, -2:] = True  # beyond the stroke
+    hi = nb + np.argmax(gap[:, nb:], axis=1) - 1  # last bin of the run
+    left = gap[:, : nb - 1][:, ::-1]  # gap at j = nb - 2, nb - 3, ...
+    lo = np.where(left.any(axis=1), nb - np.argmax(left, axis=1), 0)  # first bin of the run
+    return (bi >= lo[seg]) & (bi <= hi[seg])
 
 
 def _family_nms(t: np.ndarray, c: np.ndarray, translation: float, angle: float) -> np.ndarray:
