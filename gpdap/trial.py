@@ -97,6 +97,7 @@ class TrialResult:
     seed: int = 0
     final_roi_score: float = 0.0
     grasp_attempted: bool = False
+    grasp_rejections: int = 0  # grasp triggers refused before the step limit (no executable grasp yet)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -279,7 +280,9 @@ def ik_in_reach(T_base_tcp, q_seed, **kwargs) -> IKResult:
     return solve_ik(T_base_tcp, q_seed, **kwargs)
 
 
-TILTS = np.deg2rad([0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0])  # [rad] about the grasp's closing axis
+# [rad] about the grasp's closing axis, smallest first: 5 deg steps to +-30 (at the edge of the reach the feasible
+# window of a target's grasps is 5-15 deg wide), then 40/50/60
+TILTS = np.deg2rad([0.0] + [v for a in (5, 10, 15, 20, 25, 30, 40, 50, 60) for v in (a, -a)])
 
 
 def _about_closing(R: np.ndarray, a: float) -> np.ndarray:
@@ -318,6 +321,27 @@ def grasp_choices(fused, roi, q, collision, n: int, pregrasp: float, restarts: i
                 if not r_g.success or (gc is not None and gc.check(r_g.q, w).colliding):
                     continue
                 yield T_g, T_pre, r_pre.q, w, float(fused.scores[i])
+
+
+def roi_face_poses(roi, standoff: float, tilts_deg=range(-70, 71, 10)) -> list[np.ndarray]:
+    """TCP poses (4x4) of an ROI box's face grasps backed off ``standoff`` [m] along their approach: closing
+    along either horizontal face normal (both signs), the approach turned about the closing axis by each tilt
+    from straight down, the TCP over the top face's centre. Not grasps (nothing is detected): where
+    :meth:`_Runner._approach_only` tries to bring the TCP when no fused grasp is executable."""
+    c, size, yaw = np.asarray(roi.center, float), np.asarray(roi.size, float), float(roi.yaw)
+    top = c + [0.0, 0.0, 0.5 * size[2]]
+    out = []
+    for tilt in np.deg2rad(np.asarray(sorted(tilts_deg, key=abs), float)):
+        for k in range(2):
+            ang = yaw + k * np.pi / 2
+            for sign in (1.0, -1.0):
+                y = np.array([sign * np.cos(ang), sign * np.sin(ang), 0.0])  # closing
+                z = np.cos(tilt) * np.array([0.0, 0.0, -1.0]) + np.sin(tilt) * np.cross([0.0, 0.0, -1.0], y)
+                T = np.eye(4)
+                T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+                T[:3, 3] = top - standoff * z
+                out.append(T)
+    return out
 
 
 def choose_grasp(*args, **kwargs):
@@ -378,26 +402,6 @@ class _Runner:
     def _last_cmd(self, q_meas):
         return getattr(self, "_q_cmd", None) if getattr(self, "_q_cmd", None) is not None else q_meas
 
-    def _move_joint(self, q_goal, phase: str, min_duration: float = 0.0):
-        from gpdap.kinematics.trajectory import plan_joint_trajectory
-
-        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
-        traj = plan_joint_trajectory(q0, q_goal, gate=None)
-        Q = traj.q
-        n_min = int(math.ceil(min_duration / traj.dt))
-        if len(Q) < n_min:
-            Q = np.vstack([Q, np.tile(Q[-1], (n_min - len(Q), 1))])
-        self._stream(Q, phase)
-        self._q_cmd = Q[-1].copy()
-
-    def _move_line(self, T_goal, phase: str, speed: float):
-        from gpdap.kinematics.trajectory import cartesian_approach
-
-        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
-        traj = cartesian_approach(q0, T_goal, speed, gate=None)
-        self._stream(traj.q, phase)
-        self._q_cmd = traj.q[-1].copy()
-
     # --- judging -------------------------------------------------------------------------------
     def _metrics(self) -> dict:
         m = self.backend.metrics()
@@ -457,8 +461,11 @@ class _Runner:
             self.log.step(t_step, step, observation=_obs_log(obs), action=adict, metrics=metrics)
             result.steps = step + 1
             if action.grasp or forced:
-                self._grasp(pinfo, result)
-                return
+                final = forced or step == T - 1 or not hasattr(self.policy, "grasp_rejected")
+                if self._grasp(pinfo, result, final=final):
+                    return
+                self._hold(spec.action.period, "hold")  # refused: the policy goes on from here
+                continue
             self._act(action, q, T_tcp, step)
         raise _TrialEnd("step_limit", "step limit reached")
 
@@ -474,48 +481,131 @@ class _Runner:
                            f"({r.position_error * 1e3:.1f} mm); holding", level="warning")
             self._hold(self.spec.action.period, "hold")
             return
-        self._move_joint(r.q, "move", min_duration=self.spec.action.period)
+        traj = self._joint_plan(r.q)
+        if traj is None:  # the gate would refuse it on the way: do not send it, hold (as for an unreachable goal)
+            self.log.event(self.arm.clock.now(), "move_blocked", f"step {step}: the joint path to the TCP goal "
+                           "passes through an obstacle (grown 1.5 cm) or the table; holding", level="warning")
+            self._hold(self.spec.action.period, "hold")
+            return
+        Q = traj.q
+        n_min = int(math.ceil(self.spec.action.period / traj.dt))
+        if len(Q) < n_min:
+            Q = np.vstack([Q, np.tile(Q[-1], (n_min - len(Q), 1))])
+        self._stream(Q, "move")
+        self._q_cmd = Q[-1].copy()
 
-    def _joint_plan(self, q_goal, checker=None):
-        """A ruckig plan from the last command to ``q_goal``; None when ``checker`` finds a sample colliding."""
+    def _joint_plan(self, q_goal, checker=None, q_from=None):
+        """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when ``checker``
+        (default: the planning checker) finds a sample colliding."""
         from gpdap.kinematics.trajectory import plan_joint_trajectory
 
-        q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
+        q0 = self._last_cmd(np.asarray(self.arm.state.q, float)) if q_from is None else q_from
         traj = plan_joint_trajectory(q0, q_goal, gate=None)
         checker = checker or self.backend.planner_collision
-        if any(checker.check(traj.q[k]).colliding for k in range(0, len(traj.q), 5)):
+        if any(checker.check(traj.q[k]).colliding for k in range(0, len(traj.q), 5)) \
+                or checker.check(traj.q[-1]).colliding:
             return None
         return traj
 
-    def _grasp(self, pinfo: dict, result: TrialResult) -> None:
+    VIA_RISE = (0.06, 0.10, 0.14)  # [m] the via pose above a goal, tried in this order
+
+    def _plan_legs(self, q_goal, checker=None):
+        """Collision-free joint legs from the last command to ``q_goal``: direct, else via the goal's TCP pose
+        raised by :attr:`VIA_RISE` (over the obstacles in front), else up from the current pose to that height
+        first, over, and down. None when none is clear."""
+        direct = self._joint_plan(q_goal, checker)
+        if direct is not None:
+            return [direct]
+        chk = checker or self.backend.planner_collision
+        T_goal = forward_kinematics(q_goal)
+        for rise in self.VIA_RISE:
+            T_via = T_goal.copy()
+            T_via[2, 3] += rise
+            rv = ik_in_reach(T_via, q_goal, restarts=0)
+            if not rv.success or chk.check(rv.q).colliding:
+                continue
+            first = self._joint_plan(rv.q, checker)
+            second = None if first is None else self._joint_plan(q_goal, checker, q_from=first.q[-1])
+            if second is not None:
+                return [first, second]
+            # up from where the arm is first, then over to the raised goal, then down
+            q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
+            T_up = forward_kinematics(q0)
+            T_up[2, 3] = max(T_up[2, 3], T_via[2, 3])
+            ru = ik_in_reach(T_up, q0, restarts=0)
+            if not ru.success or chk.check(ru.q).colliding:
+                continue
+            legs = [self._joint_plan(ru.q, checker)]
+            for a, b in ((ru.q, rv.q), (rv.q, q_goal)):
+                legs.append(None if legs[-1] is None else self._joint_plan(b, checker, q_from=a))
+            if all(leg is not None for leg in legs):
+                return legs
+        return None
+
+    def _plan_lift(self, q_grasp):
+        """The lift from the grasp configuration: ``cfg.lift`` straight up (a Cartesian line), else in joint
+        space to the raised pose; None when neither exists."""
+        from gpdap.kinematics.trajectory import cartesian_approach, plan_joint_trajectory
+
+        T_up = forward_kinematics(q_grasp)
+        T_up[2, 3] += self.cfg.lift
+        try:
+            return cartesian_approach(q_grasp, T_up, self.cfg.approach_speed, gate=None)
+        except (KinematicsError, GpdapError):
+            r = ik_in_reach(T_up, q_grasp, restarts=0)
+            return plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
+
+    def _stream_legs(self, legs, phase: str) -> None:
+        for leg in legs:
+            self._stream(leg.q, phase)
+            self._q_cmd = leg.q[-1].copy()
+
+    def _grasp(self, pinfo: dict, result: TrialResult, final: bool = True) -> bool:
+        """Execute the best executable grasp (ends the trial). With no executable grasp: before the step limit
+        (``final`` False: only for policies with a ``grasp_rejected()`` hook, such as ``nbv``) the trigger is
+        refused -- logged, the policy told -- and False returned, so the trial goes on; at the step limit the TCP approaches the ROI instead
+        and the trial ends. A trigger on the same fused grasps as a refused one is refused without a search."""
         from gpdap.kinematics.trajectory import cartesian_approach
 
         cfg = self.cfg
         result.grasp_attempted = True
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
+        fused = pinfo["fused"]
+        key = (len(fused), round(float(pinfo.get("roi_score", 0.0)), 6), tuple(np.round(q, 3)))
         plan = None
-        for T_g, T_pre, q_pre, width, score in grasp_choices(
-                pinfo["fused"], pinfo["roi"], q, self.backend.planner_collision, cfg.grasp_candidates, cfg.pregrasp,
-                grasp_collision=self.arm.safety.collision):
-            to_pre = self._joint_plan(q_pre)
+        choices = grasp_choices(fused, pinfo["roi"], q, self.backend.planner_collision, cfg.grasp_candidates,
+                                cfg.pregrasp, grasp_collision=self.arm.safety.collision)
+        if not final and key == getattr(self, "_rejected_key", None):
+            choices = iter(())
+        for T_g, T_pre, q_pre, width, score in choices:
+            to_pre = self._plan_legs(q_pre)
             if to_pre is None:
                 continue
             try:  # the straight approach must be feasible before the arm moves at all
                 approach = cartesian_approach(q_pre, T_g, cfg.approach_speed, gate=None)
             except (KinematicsError, GpdapError):
                 continue
-            plan = (T_g, width, score, to_pre, approach)
+            lift = self._plan_lift(approach.q[-1])
+            if lift is None:  # closed on it, the arm could not lift it (edge of the reach, J3 at its margin)
+                continue
+            plan = (T_g, width, score, to_pre, approach, lift)
             break
+        if plan is None and not final:
+            self._rejected_key = key
+            result.grasp_rejections += 1
+            self.log.event(self.arm.clock.now(), "grasp_rejected", "grasp trigger refused: no reachable, "
+                           "collision-free fused grasp inside the target ROI yet; the policy goes on", level="warning")
+            self.policy.grasp_rejected()
+            return False
         if plan is None:
             approached = pinfo["roi"] is not None and self._approach_only(pinfo["roi"])
             raise _TrialEnd("no_target_grasp", "no reachable, collision-free fused grasp inside the target ROI"
                             + ("; approached the ROI instead" if approached else ""))
-        T_g, width, score, to_pre, approach = plan
+        T_g, width, score, to_pre, approach, lift = plan
         self.log.event(self.arm.clock.now(), "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
-                       f"{np.round(T_g[:3, 3], 3).tolist()}")
+                       f"{np.round(T_g[:3, 3], 3).tolist()}" + (" (via a raised pose)" if len(to_pre) > 1 else ""))
         open_w = min(GRIPPER_STROKE, width + 0.02)
-        self._stream(to_pre.q, "pregrasp")
-        self._q_cmd = to_pre.q[-1].copy()
+        self._stream_legs(to_pre, "pregrasp")
         self._hold(0.1, "open", gripper=open_w)
         self._check_collision("pregrasp")
         self._stream(approach.q, "approach")
@@ -524,15 +614,8 @@ class _Runner:
         self._check_collision("approach")
         self._hold(0.6, "close", gripper=0.0)
         self.backend.before_lift()
-        T_up = forward_kinematics(self._q_cmd)
-        T_up[2, 3] += cfg.lift
-        try:
-            self._move_line(T_up, "lift", cfg.approach_speed)
-        except KinematicsError:  # no straight line up from here: lift in joint space
-            r = solve_ik(T_up, self._q_cmd, restarts=0)
-            if not r.success:
-                raise
-            self._move_joint(r.q, "lift")
+        self._stream(lift.q, "lift")  # planned with the grasp, before the arm moved
+        self._q_cmd = lift.q[-1].copy()
         self._hold(0.3, "hold", gripper=0.0)
         self._metrics()
         self._check_collision("lift")
@@ -541,9 +624,12 @@ class _Runner:
 
     def _approach_only(self, roi, stop: float = 0.07) -> bool:
         """No grasp to execute: bring the TCP close to the ROI anyway (the paper's proximity criterion), to the
-        first reachable, collision-free pose of: 3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg
-        towards the robot or to either side (past a tall obstacle in front); else as far along the straight line to the ROI centre as IK and the collision check allow
-        (``stop`` [m] short). The joint path is collision-checked before it is sent. Returns whether it moved."""
+        first reachable, collision-free pose of: the ROI box's face-grasp family backed off 5, 3.5 or 6.5 cm
+        along the approach (:func:`roi_face_poses`: the poses the arm reaches best at the edge of its reach);
+        3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg towards the robot or to either side; else
+        as far along the straight line to the ROI centre as IK and the collision check allow (``stop`` [m]
+        short). The joint path (direct, or via a raised pose) is collision-checked, the target's box included,
+        before it is sent. Returns whether it moved."""
         from gpdap.trial_backends import planning_checker
 
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
@@ -555,7 +641,7 @@ class _Runner:
                                    T_flange_cam=self.backend.T_flange_cam)
         radial = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
         side = np.cross([0.0, 0.0, 1.0], radial)  # (3,) horizontal, perpendicular to the radial
-        goals = []
+        goals = [T for back in (0.05, 0.035, 0.065) for T in roi_face_poses(roi, back)]
         r2 = np.sqrt(0.5)
         for up in (0.03, 0.05, 0.07):
             for tilt_dir in (radial, r2 * (radial + side), r2 * (radial - side), side, -side):
@@ -584,23 +670,10 @@ class _Runner:
             r = ik_in_reach(T, q, restarts=1)
             if not r.success or checker.check(r.q).colliding:
                 continue
-            legs = [self._joint_plan(r.q, checker)]
-            if legs[0] is None:  # over the obstacles: via a pose 10 cm higher
-                T_via = T.copy()
-                T_via[2, 3] += 0.10
-                rv = ik_in_reach(T_via, q, restarts=0)
-                if not rv.success:
-                    continue
-                legs = [self._joint_plan(rv.q, checker)]
-                if legs[0] is not None:
-                    saved, self._q_cmd = self._q_cmd, legs[0].q[-1]
-                    legs.append(self._joint_plan(r.q, checker))
-                    self._q_cmd = saved
-            if any(leg is None for leg in legs):
+            legs = self._plan_legs(r.q, checker)  # direct, else over the obstacles via a raised pose
+            if legs is None:
                 continue
-            for leg in legs:
-                self._stream(leg.q, "approach")
-                self._q_cmd = leg.q[-1].copy()
+            self._stream_legs(legs, "approach")
             self._metrics()
             self._check_collision("approach")
             return True

@@ -234,6 +234,10 @@ class NBVPolicy:
                                       grasp_collision=self.info.grasp_collision) is not None
         return self._feas
 
+    def grasp_rejected(self) -> None:
+        """The trial found no executable grasp for the last trigger: keep exploring until the fused grasps change."""
+        self._feas = False
+
     def act(self, observation: Observation) -> Action:
         c, spec = self.config, self.info.spec.action
         info = observation.info
