@@ -495,12 +495,16 @@ class _Runner:
         self._q_cmd = Q[-1].copy()
 
     def _joint_plan(self, q_goal, checker=None, q_from=None):
-        """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when ``checker``
-        (default: the planning checker) finds a sample colliding."""
+        """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when a sample would break
+        the gate's joint-limit margin rule or ``checker`` (default: the planning checker) finds one colliding."""
         from gpdap.kinematics.trajectory import plan_joint_trajectory
 
         q0 = self._last_cmd(np.asarray(self.arm.state.q, float)) if q_from is None else q_from
         traj = plan_joint_trajectory(q0, q_goal, gate=None)
+        if not self.arm.safety.limits_ok(traj.q, q0):  # into a joint's safety margin: the gate would refuse it
+            return None
+        if np.abs(traj.q[-1] - np.asarray(q_goal, float)).max() > 1e-6:  # the target was clamped into the limits:
+            return None  # the next leg (planned from q_goal) would start off where this one ends
         checker = checker or self.backend.planner_collision
         if any(checker.check(traj.q[k]).colliding for k in range(0, len(traj.q), 5)) \
                 or checker.check(traj.q[-1]).colliding:
@@ -536,8 +540,8 @@ class _Runner:
             if not ru.success or chk.check(ru.q).colliding:
                 continue
             legs = [self._joint_plan(ru.q, checker)]
-            for a, b in ((ru.q, rv.q), (rv.q, q_goal)):
-                legs.append(None if legs[-1] is None else self._joint_plan(b, checker, q_from=a))
+            for b in (rv.q, q_goal):  # each leg from where the previous one ends (targets are clamped)
+                legs.append(None if legs[-1] is None else self._joint_plan(b, checker, q_from=legs[-1].q[-1]))
             if all(leg is not None for leg in legs):
                 return legs
         return None
@@ -550,10 +554,11 @@ class _Runner:
         T_up = forward_kinematics(q_grasp)
         T_up[2, 3] += self.cfg.lift
         try:
-            return cartesian_approach(q_grasp, T_up, self.cfg.approach_speed, gate=None)
+            traj = cartesian_approach(q_grasp, T_up, self.cfg.approach_speed, gate=None)
         except (KinematicsError, GpdapError):
             r = ik_in_reach(T_up, q_grasp, restarts=0)
-            return plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
+            traj = plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
+        return traj if traj is not None and self.arm.safety.limits_ok(traj.q, q_grasp) else None
 
     def _stream_legs(self, legs, phase: str) -> None:
         for leg in legs:
@@ -585,6 +590,8 @@ class _Runner:
                 approach = cartesian_approach(q_pre, T_g, cfg.approach_speed, gate=None)
             except (KinematicsError, GpdapError):
                 continue
+            if not self.arm.safety.limits_ok(approach.q, q_pre):
+                continue
             lift = self._plan_lift(approach.q[-1])
             if lift is None:  # closed on it, the arm could not lift it (edge of the reach, J3 at its margin)
                 continue
@@ -614,7 +621,10 @@ class _Runner:
         self._check_collision("approach")
         self._hold(0.6, "close", gripper=0.0)
         self.backend.before_lift()
-        self._stream(lift.q, "lift")  # planned with the grasp, before the arm moved
+        # planned with the grasp; re-planned from the measured joints when the closed fingers pushed the arm off
+        # its command (the gate checks the first sample against the measured state)
+        lift = self._plan_lift(np.asarray(self.arm.state.q, float)) or lift
+        self._stream(lift.q, "lift")
         self._q_cmd = lift.q[-1].copy()
         self._hold(0.3, "hold", gripper=0.0)
         self._metrics()

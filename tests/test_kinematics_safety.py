@@ -125,3 +125,32 @@ def test_limits_validate():
         SafetyLimits(joint_margin=-0.1)
     with pytest.raises(ConfigError):
         SafetyLimits(gripper_max=0.2)
+
+
+def test_limits_ok_agrees_with_the_gate_on_trajectories():
+    """limits_ok is the gate's limit/margin/step rule over a trajectory, without workspace or collision."""
+    from gpdap.errors import SafetyError
+    from gpdap.kinematics.model import JOINT_UPPER
+    from gpdap.kinematics.safety import SafetyGate
+
+    gate = SafetyGate()
+    rng = np.random.default_rng(5)
+    q0 = np.array([0.0, 1.2, -1.1, 0.0, 0.9, 0.0])
+    agree = {True: 0, False: 0}
+    for _ in range(40):
+        goal = q0.copy()
+        j = int(rng.integers(6))
+        goal[j] = JOINT_UPPER[j] - rng.uniform(-0.002, 0.03)  # near, inside the margin, or past the limit
+        Q = np.linspace(q0, goal, 400)
+        ok = gate.limits_ok(Q, q0)
+        try:
+            for a, b in zip(Q, np.vstack([q0, Q[:-1]])):
+                gate._check_limits(a, b)
+                gate._check_step(a, b)
+            ref = True
+        except SafetyError:
+            ref = False
+        assert ok == ref
+        agree[ok] += 1
+    assert agree[True] and agree[False]  # both outcomes exercised
+    assert not gate.limits_ok(np.array([[np.nan] * 6]), q0)

@@ -136,6 +136,18 @@ class SafetyGate:
             prev = Q[i]
         return Q
 
+    def limits_ok(self, Q, q_start) -> bool:
+        """Whether every sample of ``Q`` (N, 6) passes the joint-limit, margin and step rules after
+        ``q_start`` (vectorised; no workspace or collision check): for planners that must not hand the gate a
+        path it will refuse for a joint near its limit."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, 6)
+        P = np.vstack([np.asarray(q_start, dtype=float).reshape(1, 6), Q[:-1]])
+        if not np.all(np.isfinite(Q)) or np.any((Q < JOINT_LOWER) | (Q > JOINT_UPPER)) \
+                or np.any(np.abs(Q - P) > self._step):
+            return False
+        low, high = Q < self._lo_soft, Q > self._hi_soft
+        return not (np.any(low & (Q < P)) or np.any(high & (Q > P)))
+
     def _trajectory_ok(self, Q: np.ndarray, q_start: np.ndarray) -> bool:
         """The vectorised form of :meth:`check` over all samples (True = every sample passes)."""
         if not np.all(np.isfinite(Q)):
