@@ -717,6 +717,20 @@ def trial_log_path(config: TrialConfig, policy_name: str) -> Path:
     return path
 
 
+def adopt_observation_layout(config: TrialConfig, policy) -> TrialConfig:
+    """The observation's block layout (top-K grasps, image features) is the policy's own: an exported policy
+    brings it in its sidecar (``policy.spec``), and the trial builds that observation (a policy trained
+    without the grasp block gets none). Deployment settings -- rate, T, N, resolution, action limits -- stay
+    the trial's, and a policy trained with others is refused (``gpdap.policy.exported.contract_mismatch``)."""
+    from dataclasses import replace
+
+    spec = getattr(policy, "spec", None)
+    obs = getattr(spec, "observation", None)
+    if obs is None or obs == config.spec.observation:
+        return config
+    return replace(config, spec=replace(config.spec, observation=obs))
+
+
 def run_trial(config: TrialConfig, *, policy=None, progress=None, scene: dict | None = None,
               backend=None, confirm=None) -> TrialResult:
     """Run one trial; always leaves the arm stopped and the log closed. Ctrl-C re-raises after that."""
@@ -726,6 +740,7 @@ def run_trial(config: TrialConfig, *, policy=None, progress=None, scene: dict | 
     wall0 = time.monotonic()
     policy = policy if policy is not None else make_policy(config.policy)
     pname = getattr(policy, "name", config.policy)
+    config = adopt_observation_layout(config, policy)
     backend = backend or open_backend(config, scene)
     try:
         backend.start(confirm)

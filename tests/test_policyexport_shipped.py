@@ -28,3 +28,25 @@ def test_one_mock_trial_with_the_shipped_policy(tmp_path):
     assert r.reason not in ("policy_error", "driver", "kinematics", "interrupted"), r.message
     assert 1 <= r.steps <= pol.spec.max_steps
     assert Path(r.log).is_file()
+
+
+def test_the_no_grasp_block_ablation_gets_its_own_observation_layout(tmp_path):
+    """The observation layout is the policy's (sidecar): the ablation trained without the grasp block runs in
+    the trial with no grasp block, while deployment settings stay checked."""
+    from dataclasses import replace
+
+    from gpdap.errors import PolicyError
+    from gpdap.policy.spec import ActionSpec
+    from gpdap.trial import TrialConfig, adopt_observation_layout, run_trial
+
+    pol = load_policy(SHIPPED.parent / "ablation-no-grasp-block")
+    assert pol.spec.observation.k_grasps == 0
+    cfg = TrialConfig(level="none", seed=1, out_dir=str(tmp_path), log_images=False)
+    assert adopt_observation_layout(cfg, pol).spec.observation.k_grasps == 0
+    assert adopt_observation_layout(cfg, object()) is cfg  # a baseline keeps the trial's layout
+    r = run_trial(replace(cfg, spec=replace(cfg.spec)), policy=pol)
+    assert r.reason not in ("policy_error", "driver", "kinematics", "interrupted"), r.message
+    # a deployment setting the policy was not trained with is still refused
+    fast = replace(cfg, spec=replace(cfg.spec, action=ActionSpec(policy_rate_hz=5.0)))
+    r5 = run_trial(fast, policy=pol)
+    assert r5.reason == "policy_error" and "policy_rate_hz" in r5.message
