@@ -97,13 +97,19 @@ def slerp(q0: np.ndarray, q1: np.ndarray, f: np.ndarray) -> np.ndarray:
     q1 = np.where(d[:, None] < 0.0, -q1, q1)  # shorter arc
     d = np.abs(d)
     half = np.arccos(np.clip(d, -1.0, 1.0))  # the θ of eq. 2 (half the rotation angle)
+    w0, w1 = _slerp_weights(half, f)
+    out = w0[:, None] * q0 + w1[:, None] * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _slerp_weights(half: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SLERP's weights sin((1-f)θ)/sinθ and sin(fθ)/sinθ for half-angles θ (N,), linear where sinθ ~ 0."""
     sin_half = np.sin(half)
     small = sin_half < 1e-9
     safe = np.where(small, 1.0, sin_half)
     w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
     w1 = np.where(small, f, np.sin(f * half) / safe)
-    out = w0[:, None] * q0 + w1[:, None] * q1
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return w0, w1
 
 
 def voxel_keys(translations: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -303,11 +309,7 @@ class GraspFusion:
         si, sj = self._acc[vi], s[gi]
         tot = si + sj
         f = sj / tot  # eq. 2: SLERP from q_i towards q_j by s_j / (s_i + s_j)
-        sin_half = np.sin(half)
-        small = sin_half < 1e-9
-        safe = np.where(small, 1.0, sin_half)
-        w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
-        w1 = np.where(small, f, np.sin(f * half) / safe)
+        w0, w1 = _slerp_weights(half, f)
         out = w0[:, None] * qi + w1[:, None] * qj
         self._quat[vi] = out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
         self._acc[vi] = tot
