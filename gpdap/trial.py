@@ -45,7 +45,7 @@ LEVELS = ("none", "simple", "medium", "hard")
 @dataclass(frozen=True, kw_only=True)
 class TrialConfig:
     backend: str = "mock"
-    policy: str = "nbv"
+    policy: str = "gpdap-default"  # the shipped learned policy (gpdap.policy.baselines.DEFAULT_POLICY)
     level: str = "medium"
     seed: int = 0
     placement: str = "reset"
@@ -418,6 +418,7 @@ class _Runner:
         T = spec.max_steps
         q0 = np.asarray(arm.state.q, float)
         self._q_cmd = None
+        self._q_home = q0.copy()  # the start pose: clear of every scene the reset module builds
         info = SceneInfo(spec=spec, level=self.cfg.level, seed=self.cfg.seed, roi=None,
                          obstacles=tuple(self.backend.scene.get("obstacles", ())), collision=self.backend.planner_collision,
                          grasp_collision=self.arm.safety.collision,
@@ -464,7 +465,7 @@ class _Runner:
                 final = forced or step == T - 1 or not hasattr(self.policy, "grasp_rejected")
                 if self._grasp(pinfo, result, final=final):
                     return
-                self._hold(spec.action.period, "hold")  # refused: the policy goes on from here
+                self._act(action, q, T_tcp, step)  # refused: the rest of the action (none: a hold); the policy goes on
                 continue
             self._act(action, q, T_tcp, step)
         raise _TrialEnd("step_limit", "step limit reached")
@@ -494,9 +495,19 @@ class _Runner:
         self._stream(Q, "move")
         self._q_cmd = Q[-1].copy()
 
+    def _gate_ok(self, Q, q_start) -> bool:
+        """Whether the driver's gate would pass every sample of ``Q`` after ``q_start``: the very check
+        ``PiperArm.stream`` runs (limits and margins, steps, workspace, collision at full opening), so that
+        nothing planned here is refused half-way on the arm."""
+        try:
+            self.arm.safety.check_trajectory(Q, q_start)
+        except SafetyError:
+            return False
+        return True
+
     def _joint_plan(self, q_goal, checker=None, q_from=None):
-        """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when a sample would break
-        the gate's joint-limit margin rule or ``checker`` (default: the planning checker) finds one colliding."""
+        """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when the planning checker
+        (``checker``, default: obstacles grown 1.5 cm) finds a sample colliding or the gate would refuse a sample."""
         from gpdap.kinematics.trajectory import plan_joint_trajectory
 
         q0 = self._last_cmd(np.asarray(self.arm.state.q, float)) if q_from is None else q_from
@@ -509,15 +520,18 @@ class _Runner:
         if any(checker.check(traj.q[k]).colliding for k in range(0, len(traj.q), 5)) \
                 or checker.check(traj.q[-1]).colliding:
             return None
-        return traj
+        return traj if self._gate_ok(traj.q, q0) else None  # every sample, as the driver will check them
 
     VIA_RISE = (0.06, 0.10, 0.14)  # [m] the via pose above a goal, tried in this order
 
-    def _plan_legs(self, q_goal, checker=None):
-        """Collision-free joint legs from the last command to ``q_goal``: direct, else via the goal's TCP pose
-        raised by :attr:`VIA_RISE` (over the obstacles in front), else up from the current pose to that height
-        first, over, and down. None when none is clear."""
-        direct = self._joint_plan(q_goal, checker)
+    def _plan_legs(self, q_goal, checker=None, q_from=None, via_home: bool = True):
+        """Collision-free joint legs from ``q_from`` (default: the last command) to ``q_goal``: direct, else via
+        the goal's TCP pose raised by :attr:`VIA_RISE` (over the obstacles in front), else up from the current
+        pose to that height first, over, and down; else (``via_home``) back to the trial's start pose first
+        (where every trial begins, clear of the scene) and from there by the same rules. None when none is
+        clear."""
+        q0 = self._last_cmd(np.asarray(self.arm.state.q, float)) if q_from is None else np.asarray(q_from, float)
+        direct = self._joint_plan(q_goal, checker, q_from=q0)
         if direct is not None:
             return [direct]
         chk = checker or self.backend.planner_collision
@@ -528,22 +542,27 @@ class _Runner:
             rv = ik_in_reach(T_via, q_goal, restarts=0)
             if not rv.success or chk.check(rv.q).colliding:
                 continue
-            first = self._joint_plan(rv.q, checker)
+            first = self._joint_plan(rv.q, checker, q_from=q0)
             second = None if first is None else self._joint_plan(q_goal, checker, q_from=first.q[-1])
             if second is not None:
                 return [first, second]
             # up from where the arm is first, then over to the raised goal, then down
-            q0 = self._last_cmd(np.asarray(self.arm.state.q, float))
             T_up = forward_kinematics(q0)
             T_up[2, 3] = max(T_up[2, 3], T_via[2, 3])
             ru = ik_in_reach(T_up, q0, restarts=0)
             if not ru.success or chk.check(ru.q).colliding:
                 continue
-            legs = [self._joint_plan(ru.q, checker)]
+            legs = [self._joint_plan(ru.q, checker, q_from=q0)]
             for b in (rv.q, q_goal):  # each leg from where the previous one ends (targets are clamped)
                 legs.append(None if legs[-1] is None else self._joint_plan(b, checker, q_from=legs[-1].q[-1]))
             if all(leg is not None for leg in legs):
                 return legs
+        home = getattr(self, "_q_home", None)
+        if via_home and home is not None and np.abs(q0 - home).max() > 1e-3:
+            back = self._joint_plan(home, checker, q_from=q0)
+            rest = None if back is None else self._plan_legs(q_goal, checker, q_from=back.q[-1], via_home=False)
+            if rest is not None:
+                return [back, *rest]
         return None
 
     def _plan_lift(self, q_grasp):
@@ -558,7 +577,7 @@ class _Runner:
         except (KinematicsError, GpdapError):
             r = ik_in_reach(T_up, q_grasp, restarts=0)
             traj = plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
-        return traj if traj is not None and self.arm.safety.limits_ok(traj.q, q_grasp) else None
+        return traj if traj is not None and self._gate_ok(traj.q, q_grasp) else None
 
     def _stream_legs(self, legs, phase: str) -> None:
         for leg in legs:
@@ -590,7 +609,7 @@ class _Runner:
                 approach = cartesian_approach(q_pre, T_g, cfg.approach_speed, gate=None)
             except (KinematicsError, GpdapError):
                 continue
-            if not self.arm.safety.limits_ok(approach.q, q_pre):
+            if not self._gate_ok(approach.q, q_pre):  # the fingers' sweep, open, against the obstacles
                 continue
             lift = self._plan_lift(approach.q[-1])
             if lift is None:  # closed on it, the arm could not lift it (edge of the reach, J3 at its margin)

@@ -117,3 +117,41 @@ def test_disable_warns_and_the_arm_falls(rig):
     st = arm.wait(0.3)
     assert not any(st.motor_enabled)
     assert np.abs(st.q - READY_Q).max() > np.deg2rad(10)  # it dropped
+
+
+def _lagging_stream(mock, arm):
+    """Stream a 3 deg J1 move at the firmware's lowest speed setting (0x151 speed 1 %), which holds the joints
+    back: the arm ends well behind its last target (a grasped object pushing back does the same)."""
+    from gpdap.drivers.piper import PiperConfig
+
+    arm.config = PiperConfig(speed_percent=1, resume_tolerance=arm.config.resume_tolerance)
+    arm.enable()
+    q1 = arm.state.q + np.array([np.deg2rad(3.0), 0, 0, 0, 0, 0])
+    res = arm.stream(plan_joint_trajectory(arm.state.q, q1))
+    lag = np.abs(arm.state.q - res.q_cmd[-1])
+    assert arm.safety.limits.max_step[0] < lag[0] < np.deg2rad(3.0), np.rad2deg(lag)  # > one cycle's step, < tolerance
+    return res.q_cmd[-1]
+
+
+def test_a_hold_right_after_a_lagging_stream_steps_from_the_last_target(rig):
+    mock, arm = rig
+    q_last = _lagging_stream(mock, arm)
+    np.testing.assert_array_equal(arm.stream_start(), q_last)
+    res = arm.stream(np.tile(q_last, (20, 1)))  # from the measured joints this would be a 2+ deg jump
+    assert res.completed and res.n_sent == 20
+    arm.stop()  # after a stop (or disable/enable) the next stream steps from the measured joints again
+    np.testing.assert_allclose(arm.stream_start(), arm.state.q)
+
+
+def test_beyond_the_resume_tolerance_the_first_step_is_judged_from_the_measured_joints(rig):
+    from gpdap.drivers.piper import PiperConfig
+
+    mock, arm = rig
+    arm.config = PiperConfig(resume_tolerance=0.0)
+    q_last = _lagging_stream(mock, arm)
+    mock.clock.sleep(0.02)  # the last frames reach the mock
+    sent = len(joint_targets(mock))
+    with pytest.raises(SafetyError, match="step"):
+        arm.stream(np.tile(q_last, (20, 1)))
+    mock.clock.sleep(0.02)
+    assert len(joint_targets(mock)) == sent  # nothing sent: refused up front

@@ -62,8 +62,9 @@ def format_table(rows: list[dict]) -> str:
 
 
 @click.command(name="eval")
-@click.option("--policy", "policies", default="static,scan,nbv", show_default=True,
-              help="Comma-separated policies: static, scan, nbv, or paths to exported policies.")
+@click.option("--policy", "policies", default="gpdap-default,static,scan,nbv", show_default=True,
+              help="Comma-separated policies: the shipped learned policy gpdap-default (or another folder of "
+                   "policies/), the baselines static, scan, nbv, or paths to exported policies.")
 @click.option("--levels", default="none,simple,medium,hard", show_default=True, help="Comma-separated levels.")
 @click.option("--trials", type=click.IntRange(1), default=50, show_default=True, help="Trials per policy and level.")
 @click.option("--seed", type=click.IntRange(0), default=1000, show_default=True,
@@ -81,7 +82,7 @@ def command(policies, levels, trials, seed, workers, out, logs, target_from, ste
     import multiprocessing as mp
 
     from gpdap.errors import ConfigError
-    from gpdap.policy.baselines import POLICIES
+    from gpdap.policy.baselines import resolve_policy
 
     pols = [p.strip() for p in policies.split(",") if p.strip()]
     lvls = [v.strip() for v in levels.split(",") if v.strip()]
@@ -89,8 +90,7 @@ def command(policies, levels, trials, seed, workers, out, logs, target_from, ste
         if lvl not in LEVELS:
             raise ConfigError(f"unknown level {lvl!r}; choose from {', '.join(LEVELS)}")
     for p in pols:
-        if p not in POLICIES and not Path(p).exists():
-            raise ConfigError(f"unknown policy {p!r}; choose from {', '.join(POLICIES)} or a path to an exported policy")
+        resolve_policy(p)  # a one-line ConfigError before any trial runs
     jobs = []
     for p in pols:
         for lvl in lvls:

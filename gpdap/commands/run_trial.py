@@ -30,7 +30,7 @@ def trial_options(f):
     return f
 
 
-def make_config(*, backend="mock", policy="nbv", level="medium", seed=0, can_channel="can0", calib=None,
+def make_config(*, backend="mock", policy="gpdap-default", level="medium", seed=0, can_channel="can0", calib=None,
                 out="trials", target_from="layout", steps=40, detect_every=2, rate=2.0, resolution="424x240",
                 placement="reset", log_images=True):
     from gpdap.policy.spec import ActionSpec, PolicySpec
@@ -60,7 +60,9 @@ def _confirm_real(scene: dict, plan) -> bool:
 @click.command(name="run-trial")
 @click.option("--backend", type=click.Choice(["mock", "real"]), default="mock", show_default=True,
               help="mock: MuJoCo behind the real CAN driver; real: the arm on CAN and the D405.")
-@click.option("--policy", default="nbv", show_default=True, help="static, scan, nbv, or a path to an exported policy.")
+@click.option("--policy", default="gpdap-default", show_default=True,
+              help="gpdap-default (the learned policy shipped in policies/, made by `gpdap train`), another folder "
+                   "of policies/, the baselines static, scan, nbv, or a path to an exported policy.")
 @click.option("--level", type=click.Choice(["none", "simple", "medium", "hard"]), default="medium", show_default=True,
               help="Obstacle level of the reset module's scene (0/2/3/5 obstacles).")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Scene (and noise) seed.")

@@ -78,8 +78,15 @@ class PiperConfig:
     # thread (one below); None = normal scheduling. Opt-in: needs CAP_SYS_NICE or an rtprio limit; a
     # refusal logs one warning and streaming goes on at normal priority (gpdap.drivers.realtime).
     rt_priority: int | None = None
+    # [rad] A stream's first target is stepped (gate rule ``max_step``) from the last target sent in
+    # this enabled session while the measured joints lie within this of it (the arm is still
+    # settling on it, or a grasped object pushed it back a little: it holds that target anyway);
+    # otherwise, or after stop()/disable()/enable()/a refused stream, from the measured joints.
+    resume_tolerance: float = float(np.deg2rad(3.0))
 
     def __post_init__(self):
+        if not 0 <= self.resume_tolerance <= np.deg2rad(10.0):
+            raise ConfigError(f"resume_tolerance must be in [0, 10 deg] (in rad), got {self.resume_tolerance}")
         for name in ("watchdog", "enable_timeout", "enable_retry", "firmware_timeout"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0 s, got {getattr(self, name)}")
@@ -161,6 +168,7 @@ class PiperArm:
         self._cache = FeedbackCache()
         self._bus_off = False
         self._joint_stamps: deque = deque(maxlen=20)  # interface stamps of the last 0x2A5 frames (100 ms)
+        self._last_sent: np.ndarray | None = None  # the last joint target sent by stream() since enable()
         self.error_frames = 0
 
     # --- lifecycle ---------------------------------------------------------------------------------
@@ -328,6 +336,7 @@ class PiperArm:
     # --- commands -----------------------------------------------------------------------------------------
     def enable(self) -> ArmState:
         """Enable all six motors and the gripper; confirm from the enable bits (bounded retries)."""
+        self._last_sent = None
         st = self.state
         if st.arm_status == 1:
             raise DriverOperationError("the arm is in e-stop (arm_status 1): call recover() first -- the reset cuts motor "
@@ -362,6 +371,7 @@ class PiperArm:
 
     def disable(self) -> None:
         """Cut motor power. WARNING: the arm drops under gravity unless it is supported."""
+        self._last_sent = None
         warnings.warn("PiperArm.disable(): motor power is cut and the arm DROPS unless it rests on its limits or is "
                       "supported", RuntimeWarning, stacklevel=2)
         self._send([pp.encode_motor_enable(pp.ALL_MOTORS, False),
@@ -369,6 +379,7 @@ class PiperArm:
 
     def stop(self) -> None:
         """The firmware's damped stop (0x150 01): no stiffness, strong damping -- the arm lowers slowly."""
+        self._last_sent = None
         self._send([pp.encode_estop()])
 
     def recover(self) -> None:
@@ -443,9 +454,10 @@ class PiperArm:
 
         try:  # before the first frame: refuse without sending anything (the arm holds where it is)
             self._watchdog(self.clock.now(), stopping="nothing was sent")
-            q_prev = self.state.q.copy()
+            q_prev = self.stream_start()
             self.safety.check_trajectory(Q, q_prev)
         except (DriverError, SafetyError) as e:
+            self._last_sent = None
             e.result = result(False, str(e))
             raise
         rt_prev = set_fifo(self.config.rt_priority, what="PiperArm.stream thread") if not self.clock.simulated else None
@@ -464,9 +476,10 @@ class PiperArm:
                 self._send(msgs)
                 T[k], QC[k], TF[k] = now, q_cmd, self._cache.joint_age_ref()
                 QF[k] = self._cache.q
-                q_prev = q_cmd
+                q_prev = self._last_sent = q_cmd
             k = N
         except SafetyError as e:
+            self._last_sent = None
             e.result = result(False, str(e))
             raise
         except DriverError as e:
@@ -479,6 +492,17 @@ class PiperArm:
         finally:
             restore(rt_prev)
         return result(True)
+
+    def stream_start(self) -> np.ndarray:
+        """The joint vector a new stream's first target is stepped from (the gate's ``max_step`` rule): the
+        last target sent since :meth:`enable` while the measured joints are within
+        ``config.resume_tolerance`` of it, else the measured joints. A planner that starts its trajectory
+        here hands the gate a path it passes."""
+        q_meas = self.state.q.copy()
+        last = self._last_sent
+        if last is not None and np.abs(last - q_meas).max() <= self.config.resume_tolerance:
+            return last.copy()
+        return q_meas
 
     def _first_slot(self, dt: float) -> float | None:
         """Anchor of the stream's fixed grid: ``stream_phase`` of a feedback cycle after the joint

@@ -360,20 +360,42 @@ def voxel_codes(points: np.ndarray, voxel: float) -> np.ndarray:
 
 POLICIES = {"static": StaticPolicy, "scan": ScanPolicy, "nbv": NBVPolicy}
 
+# the learned policy this repository ships (``policies/gpdap-default``, made by ``gpdap train``): the default of
+# ``run-trial`` and ``eval``
+DEFAULT_POLICY = "gpdap-default"
 
-def make_policy(name: str):
-    """A baseline by name; a path to an exported policy is loaded by ``gpdap.policy.exported`` (issue 8)."""
-    from gpdap.errors import ConfigError, PolicyError
 
-    if name in POLICIES:
-        return POLICIES[name]()
+def shipped_policies_dir():
+    """The repository's ``policies/`` folder (next to the ``gpdap`` package in a clone or editable install)."""
     from pathlib import Path
 
-    if Path(name).exists():
-        try:
-            from gpdap.policy.exported import load_policy  # issue 8
-        except ImportError:
-            raise PolicyError(f"{name}: loading exported policies is not built yet (issue 8); "
-                              f"use one of {', '.join(POLICIES)}") from None
-        return load_policy(name)
-    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)} or a path to an exported policy")
+    return Path(__file__).resolve().parents[2] / "policies"
+
+
+def resolve_policy(name: str) -> str:
+    """A policy argument as the loader takes it: a baseline name as is, an existing path as is, and the name of
+    a shipped policy (a folder of :func:`shipped_policies_dir`, e.g. ``gpdap-default``) as its path. Raises
+    ``ConfigError`` naming the choices for anything else."""
+    from pathlib import Path
+
+    from gpdap.errors import ConfigError
+
+    if name in POLICIES or Path(name).exists():
+        return name
+    shipped = shipped_policies_dir()
+    if "/" not in name and (shipped / name / "policy.json").exists():
+        return str(shipped / name)
+    names = sorted(p.name for p in shipped.glob("*") if (p / "policy.json").exists()) if shipped.is_dir() else []
+    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join([*POLICIES, *names])} or a path to an "
+                      "exported policy folder")
+
+
+def make_policy(name: str):
+    """A baseline by name; a shipped policy by name or an exported policy by path, loaded by
+    ``gpdap.policy.exported``."""
+    name = resolve_policy(name)
+    if name in POLICIES:
+        return POLICIES[name]()
+    from gpdap.policy.exported import load_policy
+
+    return load_policy(name)

@@ -207,6 +207,11 @@ class ExportedPolicy:
     def act(self, observation: Observation) -> Action:
         return raw_to_action(self.raw(observation.vector), self.spec, self.mapping)
 
+    def grasp_rejected(self) -> None:
+        """The trial refused a grasp trigger before the step limit (no reachable, collision-free fused grasp in
+        the ROI yet) and carried out the rest of the action instead. The network is stateless, so it simply goes
+        on from the next observation; the step limit still forces the grasp at T."""
+
 
 def _read_sidecar(path: Path) -> dict:
     if not path.is_file():

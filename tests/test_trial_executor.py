@@ -1,0 +1,95 @@
+"""The executor's path planning before the gate: every planned leg passes the driver's own gate check (not
+only the planner's sampled one), and when nothing else is clear a path goes back through the start pose."""
+import numpy as np
+import pytest
+
+from gpdap.commands.run_trial import make_config
+from gpdap.kinematics.model import READY_Q
+from gpdap.kinematics.trajectory import plan_joint_trajectory
+from gpdap.trial import _Runner
+from gpdap.trial_backends import MockBackend
+from gpdap.triallog import TrialLogWriter
+
+
+class _Idle:
+    name = "idle"
+
+    def reset(self, scene_info):
+        pass
+
+
+class _NeverColliding:
+    class _R:
+        colliding = False
+
+    def check(self, q, gripper_width=None):
+        return self._R()
+
+
+PILLAR = {"name": "pillar", "center": [0.30, 0.0, 0.15], "size": [0.06, 0.06, 0.30], "yaw": 0.0,
+          "rgba": [0.5, 0.5, 0.5, 1.0], "mass": 1.0}
+
+
+@pytest.fixture
+def make_runner(tmp_path):
+    from sim_mock.reset import generate_scene
+
+    made = []
+
+    def make(obstacles):
+        cfg = make_config(policy="static", level="none", seed=0, out=tmp_path)
+        spec = generate_scene("none", 0).to_dict()
+        spec["obstacles"] = list(obstacles)
+        backend = MockBackend(cfg, scene=spec)
+        log = TrialLogWriter(tmp_path / f"t{len(made)}.mcap")
+        r = _Runner(cfg, backend, _Idle(), log)
+        r._q_home = np.asarray(backend.arm.state.q, float).copy()
+        made.append((log, backend))
+        return r
+
+    yield make
+    for log, backend in made:
+        log.close()
+        backend.close()
+
+
+def _through_pillar(r):
+    """Two configurations either side of the pillar, low: the joint path between them sweeps through it."""
+    q_a = READY_Q + np.array([0.5, 0.3, 0.0, 0.0, 0.0, 0.0])
+    q_b = READY_Q + np.array([-0.5, 0.3, 0.0, 0.0, 0.0, 0.0])
+    Q = plan_joint_trajectory(q_a, q_b, gate=None).q
+    assert any(r.arm.safety.collision.check(q).colliding for q in Q), "the test's path must cross the pillar"
+    return q_a, q_b
+
+
+def test_a_leg_the_gate_would_refuse_is_not_planned_even_if_the_planners_checker_misses_it(make_runner):
+    runner = make_runner([PILLAR])  # a pillar in front of the arm, where a swing of J1 low down passes
+    q_a, q_b = _through_pillar(runner)
+    assert not runner.arm.safety.collision.check(q_a).colliding and not runner.arm.safety.collision.check(q_b).colliding
+    # the planner's own (sampled, grown) checker is blinded here: the gate's check alone must refuse the leg
+    assert runner._joint_plan(q_b, checker=_NeverColliding(), q_from=q_a) is None
+    # and a clear leg passes both
+    assert runner._joint_plan(q_a + [0.05, 0, 0, 0, 0, 0], checker=_NeverColliding(), q_from=q_a) is not None
+
+
+def test_when_only_the_start_pose_connects_two_poses_the_legs_go_back_through_it(make_runner, monkeypatch):
+    runner = make_runner([])
+    home = runner._q_home
+    q_from, q_goal = READY_Q + [0.4, 0.2, 0, 0, 0, 0.3], READY_Q + [-0.4, 0.2, 0, 0, 0, -0.3]
+    real = runner._joint_plan
+
+    def only_via_home(q_to, checker=None, q_from=None):  # every leg blocked unless it starts or ends at home
+        a = np.asarray(q_from if q_from is not None else runner._last_cmd(runner.arm.state.q), float)
+        if np.abs(a - home).max() > 1e-6 and np.abs(np.asarray(q_to) - home).max() > 1e-6:
+            return None
+        return real(q_to, checker, q_from=a)
+
+    monkeypatch.setattr(runner, "_joint_plan", only_via_home)
+    legs = runner._plan_legs(q_goal, q_from=q_from)
+    assert legs is not None and len(legs) == 2
+    np.testing.assert_allclose(legs[0].q[0], q_from, atol=1e-9)
+    np.testing.assert_allclose(legs[0].q[-1], home, atol=1e-9)
+    np.testing.assert_allclose(legs[1].q[-1], q_goal, atol=1e-9)
+    assert runner._plan_legs(q_goal, q_from=q_from, via_home=False) is None
+    runner._q_home = None  # no start pose known: nothing connects them
+    assert runner._plan_legs(q_goal, q_from=q_from) is None
