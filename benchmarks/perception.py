@@ -192,7 +192,7 @@ def cloud_obstacles(points_base, roi, voxel=SEEN_VOXEL, min_z=0.005):
 
     p = points_base[points_base[:, 2] > min_z]
     if roi is not None:
-        p = p[~roi(p)]
+        p = p[~roi.contains(p)]
     if len(p) == 0:
         return []
     return [Obstacle.from_box(c, (voxel,) * 3, name=f"cloud{i}") for i, c in enumerate(voxel_downsample(p, voxel))]
@@ -237,6 +237,43 @@ def execute_best(world, grasps, target, q_view, checker=None, max_tries=None):
     return ("arm_collides" if blocked else "ik_failed"), -1
 
 
+PREGRASP = 0.08  # [m] pre-grasp standoff along the approach (TrialConfig.pregrasp)
+SELECTION = "planner"  # --selection: planner (gpdap.trial.grasp_choices), old (execute_best), both
+
+
+class _AllPoints:
+    """An ROI that holds every grasp (isolated box: the only object the detector sees)."""
+
+    @staticmethod
+    def contains(points):
+        return np.ones(len(points), dtype=bool)
+
+
+def execute_planned(world, grasps, roi, target, q_view, checker=None, max_tries=None):
+    """The trial's own approach planner picks the grasp: :func:`gpdap.trial.grasp_choices` (the best
+    grasps inside ``roi`` in score order, each with its 180-deg flip and turned about the closing
+    axis by ``gpdap.trial.TILTS``; IK of the pre-grasp and the grasp, the arm clear of ``checker``,
+    the seen scene, at both). Each pose it yields is run through ``sim_mock.metrics.grasp_and_lift``
+    (the tilted TCP pose itself) until one is not ``ik_failed`` (its straight approach or lift IK
+    cannot follow). Returns (reason, rank) as :func:`execute_best`; rank counts the grasps inside
+    ``roi`` that score higher than the executed one."""
+    from gpdap.trial import grasp_choices
+    from sim_mock.metrics import grasp_and_lift
+
+    if len(grasps) == 0:
+        return "no_grasp", -1
+    n = MAX_TRIES if max_tries is None else max_tries
+    scores = grasps.scores[roi.contains(grasps.translations)]
+    for T_g, _T_pre, q_pre, w, score in grasp_choices(grasps, roi, q_view, checker, n, PREGRASP):
+        world.teleport_arm(q_pre)  # grasp_and_lift seeds its straight-line IK here
+        res = grasp_and_lift(world, T_g, float(w), target=target, pre_distance=PREGRASP)
+        if res.reason != "ik_failed":
+            return res.reason, int(np.sum(scores > score))
+    if checker is not None and next(grasp_choices(grasps, roi, q_view, None, n, PREGRASP), None) is not None:
+        return "arm_collides", -1
+    return "ik_failed", -1
+
+
 def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
     """A reachable wrist view looking at ``center`` from the robot's side (and, with
     ``min_visible``, seeing at least that fraction of the target). Returns q or None."""
@@ -257,6 +294,11 @@ def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
 
 
 def _trial(world, q, pipe, target, seed, roi=None, focus=None):
+    """One view, one detection; the grasp executed by ``SELECTION`` (``both``: the old selection
+    and the planner's from the same detection, the world restored in between). Returns
+    {selection: (reason, rank)}."""
+    import mujoco
+
     from gpdap.kinematics import forward_kinematics
     from gpdap.kinematics.collision import CollisionChecker
     from sim_mock.camera import MockD405
@@ -267,16 +309,27 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     cam.connect()
     frame = cam.read()
     T_base_cam = forward_kinematics(q, "flange") @ world.T_flange_cam
-    pts, g = pipe.run(frame, T_base_cam, focus)
-    n_all = len(g)
-    if roi is not None:
-        g = g[roi(g.translations)]
+    pts, g_all = pipe.run(frame, T_base_cam, focus)
+    g = g_all if roi is None else g_all[roi.contains(g_all.translations)]
     pts_base = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
     checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi, voxel=SEEN_VOXEL))
-    out = execute_best(world, g, target, q, checker)
+    d = world.data
+    state = (d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.time)
+    out = {}
+    for sel in (("old", "planner") if SELECTION == "both" else (SELECTION,)):
+        d.qpos[:], d.qvel[:], d.ctrl[:], d.time = state
+        mujoco.mj_forward(world.model, d)
+        if sel == "old":
+            out[sel] = execute_best(world, g, target, q, checker)
+        else:
+            out[sel] = execute_planned(world, g_all, roi or _AllPoints(), target, q, checker)
     if os.environ.get("PERCEPTION_VERBOSE"):
-        print(f"    {n_all} grasps, {len(g)} on the target: {out}")
+        print(f"    {len(g_all)} grasps, {len(g)} on the target: {out}")
     return out
+
+
+def _sels():
+    return ("old", "planner") if SELECTION == "both" else (SELECTION,)
 
 
 def bench_isolated(n, seed=0):
@@ -286,7 +339,7 @@ def bench_isolated(n, seed=0):
 
     cfg = DEFAULT_CONFIG
     rng = np.random.default_rng(seed)
-    pipe, outcomes, ranks = None, [], []
+    pipe, res = None, {k: ([], []) for k in _sels()}
     for i in range(n):
         while True:
             size = (rng.uniform(*cfg.target_side), rng.uniform(*cfg.target_side), rng.uniform(*cfg.target_height))
@@ -297,13 +350,15 @@ def bench_isolated(n, seed=0):
         world = World(boxes=(BoxSpec("target", c, size, yaw, (0.85, 0.1, 0.1, 1.0)),), target="target")
         pipe = pipe or MockPipeline(world.T_flange_cam)
         q = _view_for(world, np.array(c), rng)
-        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, "target", i)
+        out = {k: ("no_view", -1) for k in _sels()} if q is None else _trial(world, q, pipe, "target", i)
         if os.environ.get("PERCEPTION_VERBOSE"):
-            print(f"  box {i}: size {np.round(size, 3)} at {np.round(c[:2], 3)} yaw {yaw:+.2f}: {reason} (rank {rank})")
-        outcomes.append(reason)
-        ranks.append(rank)
+            print(f"  box {i}: size {np.round(size, 3)} at {np.round(c[:2], 3)} yaw {yaw:+.2f}: {out}")
+        for k, (reason, rank) in out.items():
+            res[k][0].append(reason)
+            res[k][1].append(rank)
         world.close()
-    _summary(f"isolated box, {n} random sizes/poses", outcomes, ranks)
+    for k, (outcomes, ranks) in res.items():
+        _summary(f"isolated box, {n} random sizes/poses [{k} selection]", outcomes, ranks)
     if pipe is not None:
         pipe.report()
 
@@ -312,11 +367,12 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     """``level`` scenes from the reset module; a view with the target >= 80 % visible; the cloud
     within 20 cm of the target's centre (the ROI a target-driven system looks at, with room for the
     gripper's collision check); grasps whose centre is inside the target box (+1 cm)."""
+    from gpdap.perception.fusion import ROI
     from sim_mock.reset import generate_scene
     from sim_mock.world import World
 
     rng = np.random.default_rng(seed)
-    pipe, outcomes, ranks, feasible = None, [], [], 0
+    pipe, feasible, res = None, 0, {k: ([], []) for k in _sels()}
     for i in range(n):
         spec = generate_scene(level, seed=first_scene + i)
         feasible += oracle_feasible(spec)
@@ -324,19 +380,17 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
         pipe = pipe or MockPipeline(world.T_flange_cam)
         tb = spec.target
         q = _view_for(world, np.array(tb.center), rng, tries=20, min_visible=0.8, target=world.target)
-        c, s = np.cos(tb.yaw), np.sin(tb.yaw)
-
-        def inside(p, tb=tb, c=c, s=s):
-            d = p - np.asarray(tb.center)
-            local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-            return np.all(np.abs(local) <= np.asarray(tb.size) / 2 + 0.01, axis=1)
-
-        reason, rank = ("no_view", -1) if q is None else _trial(world, q, pipe, world.target, i, roi=inside,
-                                                                 focus=np.asarray(tb.center))
-        outcomes.append(reason)
-        ranks.append(rank)
+        roi = ROI(tuple(tb.center), tuple(np.asarray(tb.size) + 0.02), float(tb.yaw))  # the box + 1 cm
+        out = ({k: ("no_view", -1) for k in _sels()} if q is None
+               else _trial(world, q, pipe, world.target, i, roi=roi, focus=np.asarray(tb.center)))
+        if os.environ.get("PERCEPTION_VERBOSE"):
+            print(f"  scene {first_scene + i}: {out}")
+        for k, (reason, rank) in out.items():
+            res[k][0].append(reason)
+            res[k][1].append(rank)
         world.close()
-    _summary(f"{level} scenes, target >= 80 % visible, {n} scenes", outcomes, ranks)
+    for k, (outcomes, ranks) in res.items():
+        _summary(f"{level} scenes, target >= 80 % visible, {n} scenes [{k} selection]", outcomes, ranks)
     print(f"  reference: {feasible}/{n} scenes have any antipodal face grasp of the target that IK reaches "
           "(8 cm pre-grasp) with a collision-free arm (ground truth, coal checker)")
     if pipe is not None:
@@ -349,7 +403,7 @@ def _summary(title, outcomes, ranks):
     counts = ", ".join(f"{k} {outcomes.count(k)}" for k in sorted(set(outcomes)))
     first = sum(1 for o, r in zip(outcomes, ranks) if o == "lifted" and r == 0)
     print(f"{title}: lifted {lifted}/{n} = {100 * lifted / max(n, 1):.0f} % ({counts}); "
-          f"the top-scoring grasp itself was reachable and lifted in {first}/{n}")
+          f"the top-scoring grasp itself (or a flip/tilt of it) was executed and lifted in {first}/{n}")
 
 
 def main():
@@ -361,10 +415,15 @@ def main():
     ap.add_argument("--seen-voxel", type=float, default=SEEN_VOXEL,
                     help="[m] cube size of the seen scene in the arm's collision check (was 0.01)")
     ap.add_argument("--max-tries", type=int, default=MAX_TRIES, help="grasps tried per trial, best first (was 100)")
+    ap.add_argument("--selection", choices=("planner", "old", "both"), default=SELECTION,
+                    help="which grasp is executed: the trial's planner (gpdap.trial.grasp_choices: flips and "
+                         "tilts about the closing axis), the old one (either symmetric reading only), or both "
+                         "side by side from the same detections")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
     globals()["SEEN_VOXEL"] = args.seen_voxel
     globals()["MAX_TRIES"] = args.max_tries
+    globals()["SELECTION"] = args.selection
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:

@@ -64,6 +64,12 @@ class AntipodalConfig:
     # the support's downward normal when there is one; 5 deg steps to 70 deg either way: at the
     # edge of the workspace the pitches that reach and clear the neighbours span 5-15 deg
     tilts: tuple[float, ...] = tuple(np.deg2rad([0.0] + [s * k for k in range(5, 71, 5) for s in (-1.0, 1.0)]))
+    # families centred halfway up a tall object get a copy centred on its top, fingertips this far
+    # past it (0: none), when the top is more than raised_min above; searched within raised_span
+    raised_depth: float = 0.02  # [m]
+    raised_min: float = 0.012  # [m]
+    raised_span: float = 0.12  # [m]
+    raised_weight: float = 0.95  # score factor of the copy
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
@@ -97,6 +103,9 @@ class AntipodalConfig:
             raise ConfigError(f"tilts must be non-empty, each in (-pi/2, pi/2) rad, got {self.tilts}")
         if not self.depths or min(self.depths) <= 0 or max(self.depths) >= self.pad_length:
             raise ConfigError(f"depths must be in (0, pad_length={self.pad_length}) m, got {self.depths}")
+        if not 0 <= self.raised_depth < self.pad_length or self.raised_min < 0 or self.raised_span <= 0:
+            raise ConfigError(f"raised_depth must be in [0, pad_length={self.pad_length}) m, raised_min >= 0 and "
+                              f"raised_span > 0, got {self.raised_depth}, {self.raised_min}, {self.raised_span}")
         if not 0 < self.stroke <= GRIPPER_STROKE + 1e-9:
             raise ConfigError(f"stroke must be in (0, {GRIPPER_STROKE}] m, got {self.stroke}")
         if self.friction <= 0:
@@ -297,6 +306,8 @@ class AntipodalDetector:
             proj = down[None, :] - (c @ down)[:, None] * c
             ok = np.linalg.norm(proj, axis=1) > 0.5  # the closing axis within 60 deg of the support
             u = np.where(ok[:, None], proj / np.maximum(np.linalg.norm(proj, axis=1, keepdims=True), 1e-12), a0)
+        if self._plane is not None and cfg.raised_depth > 0:
+            score, width, depth, u, c, t = self._raised_families(P, tree, score, width, depth, u, c, t)
         hu = np.cross(u, c)
         phi = np.asarray(cfg.tilts, dtype=np.float64)
         free = self._collision_free_turns(Pc, tree_c, u, c, hu, t, width, depth, phi)  # (F, T)
@@ -377,6 +388,35 @@ class AntipodalDetector:
             free &= np.all(corners @ n + o > 0.002, axis=1)
         return free
 
+
+    def _raised_families(self, P, tree, score, width, depth, u, c, t):
+        """The families plus, for each whose object rises more than ``raised_min`` above its
+        centre (along the support's normal, between the pads), a copy centred on the object's top
+        with the fingertips ``raised_depth`` past it, scored ``raised_weight`` times the original.
+        A contact on a side face gives a family centred halfway up the object, whose near-vertical
+        turns put the palm down among the neighbours; the same faces closed on near the top keep
+        it above them (at the edge of the reach also the pose IK reaches at a steeper pitch)."""
+        cfg = self.config
+        n, o = self._plane
+        F = len(t)
+        if F == 0:
+            return score, width, depth, u, c, t
+        hz = np.cross(c, n)  # (F, 3) horizontal, across the pads' height
+        hz /= np.maximum(np.linalg.norm(hz, axis=1, keepdims=True), 1e-12)
+        span = cfg.raised_span
+        r = float(np.sqrt((cfg.stroke / 2) ** 2 + (cfg.finger_height / 2) ** 2 + (span / 2) ** 2))
+        nn, valid = _padded_ball(tree, t + 0.5 * span * n, r)
+        d = P[nn] - t[:, None, :]  # (F, K, 3)
+        up = d @ n  # (F, K) above the centre
+        between = (valid & (np.abs(np.einsum("fkj,fj->fk", d, c)) <= (width / 2 - cfg.margin)[:, None])
+                   & (np.abs(np.einsum("fkj,fj->fk", d, hz)) <= cfg.finger_height / 2) & (up >= 0))
+        rise = np.max(np.where(between, up, 0.0), axis=1)  # (F,)
+        m = rise > cfg.raised_min
+        if not m.any():
+            return score, width, depth, u, c, t
+        return (np.r_[score, cfg.raised_weight * score[m]], np.r_[width, width[m]],
+                np.r_[depth, np.full(int(m.sum()), cfg.raised_depth)], np.r_[u, u[m]], np.r_[c, c[m]],
+                np.r_[t, t[m] + rise[m, None] * n])
 
     def _centre_along_height(self, P, tree, t, a, c, h, width, depth):
         """Grasp centres (G, 3) moved along the height axis ``h`` to the middle of the object
