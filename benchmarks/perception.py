@@ -6,21 +6,29 @@ Speed (synthetic, no rendering):
 Mock pipeline (848x480 MockD405 frames): per-stage timings depth -> cloud (with voxel
 downsampling) -> detection -> fusion.
 Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
-  * isolated box: from one wrist view, the top-scoring grasp the arm can reach (IK of the 8 cm
-    pre-grasp and the grasp, either symmetric reading; unreachable ones are skipped, as the
-    approach planner would) is executed and must lift the box; random box sizes/poses that the
-    reset module deems reachable. Also printed: how often the very first grasp was that one;
-  * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm) from a
-    view where the target is >= 80 % visible, skipping also the grasps whose arm (pre-grasp and
-    grasp configurations) would hit the seen scene: the cloud outside that box, as 3 mm cubes
-    (``--seen-voxel``; 1 cm cubes swell the neighbours by up to ~5 mm, while the few feasible
-    grasps at the edge of the reach pass within millimetres of them, 0.7 mm in one scene
-    inspected) in a CollisionChecker. Outcome codes: lifted / dropped / missed / collision (grasp-and-lift),
-    ik_failed (no grasp on the target reachable), arm_collides (reachable ones all blocked),
-    no_grasp, no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
-    The ground-truth reference (``sim_mock.graspability``) is printed beside it, never used.
+  * isolated box: from one wrist view, the grasp the trial's approach planner would execute
+    (``--selection planner``, the default: :func:`gpdap.trial.grasp_choices`, the best grasps in
+    score order, each with its 180-deg flip and turned about the closing axis by
+    ``gpdap.trial.TILTS``, IK of the 8 cm pre-grasp and the grasp, the arm clear of the seen scene)
+    is executed, that very TCP pose, and must lift the box; random box sizes/poses that the reset
+    module deems reachable. ``--selection old``: the previous selection (the detected grasp or its
+    180-deg flip only); ``both``: the two side by side from the same detections. Also printed:
+    how often the top-scoring grasp (or a flip/tilt of it) was the one;
+  * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm, as a
+    ``gpdap.perception.fusion.ROI``) from a view where the target is >= 80 % visible; the seen
+    scene the arm must clear is the cloud outside that box, as 3 mm cubes (``--seen-voxel``; 1 cm
+    cubes swell the neighbours by up to ~5 mm, while the few feasible grasps at the edge of the
+    reach pass within millimetres of them, 0.7 mm in one scene inspected) in a CollisionChecker.
+    Outcome codes: lifted / dropped / missed / collision (grasp-and-lift), ik_failed (no grasp on
+    the target reachable), arm_collides (reachable ones all blocked), lift_unreachable (the
+    planner's poses all lack IK 5 cm straight above: the metric's lift, also planned by the
+    trial, leaves the reach), path_ik_failed (a straight approach IK cannot follow), no_grasp,
+    no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
+    The ground-truth reference (``sim_mock.graspability``, which checks no lift) is printed
+    beside it, never used.
 
-Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--seed 0] [--speed-only]``
+Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--seed 0] [--selection planner|old|both]
+[--speed-only]``
 (``--seed k`` draws other boxes, views and scenes: a check that the figures are not tuned to one set).
 Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is
 printed with the figures because the wall times depend on it.
@@ -238,6 +246,7 @@ def execute_best(world, grasps, target, q_view, checker=None, max_tries=None):
 
 
 PREGRASP = 0.08  # [m] pre-grasp standoff along the approach (TrialConfig.pregrasp)
+LIFT = 0.05  # [m] grasp_and_lift's default lift, straight up
 SELECTION = "planner"  # --selection: planner (gpdap.trial.grasp_choices), old (execute_best), both
 
 
@@ -255,20 +264,29 @@ def execute_planned(world, grasps, roi, target, q_view, checker=None, max_tries=
     axis by ``gpdap.trial.TILTS``; IK of the pre-grasp and the grasp, the arm clear of ``checker``,
     the seen scene, at both). Each pose it yields is run through ``sim_mock.metrics.grasp_and_lift``
     (the tilted TCP pose itself) until one is not ``ik_failed`` (its straight approach or lift IK
-    cannot follow). Returns (reason, rank) as :func:`execute_best`; rank counts the grasps inside
-    ``roi`` that score higher than the executed one."""
-    from gpdap.trial import grasp_choices
+    cannot follow). Returns (reason, rank) as :func:`execute_best`, plus ``lift_unreachable`` (every
+    pose the planner accepted has no IK 5 cm straight above it: the metric's lift, which the trial
+    also plans, leaves the reach) and ``path_ik_failed`` (some straight approach cannot be followed);
+    rank counts the grasps inside ``roi`` that score higher than the executed one."""
+    from gpdap.trial import grasp_choices, ik_in_reach
     from sim_mock.metrics import grasp_and_lift
 
     if len(grasps) == 0:
         return "no_grasp", -1
     n = MAX_TRIES if max_tries is None else max_tries
     scores = grasps.scores[roi.contains(grasps.translations)]
+    path_failed = lift_failed = 0
     for T_g, _T_pre, q_pre, w, score in grasp_choices(grasps, roi, q_view, checker, n, PREGRASP):
         world.teleport_arm(q_pre)  # grasp_and_lift seeds its straight-line IK here
         res = grasp_and_lift(world, T_g, float(w), target=target, pre_distance=PREGRASP)
         if res.reason != "ik_failed":
             return res.reason, int(np.sum(scores > score))
+        path_failed += 1
+        T_up = T_g.copy()
+        T_up[2, 3] += LIFT
+        lift_failed += not ik_in_reach(T_up, q_pre, restarts=2).success
+    if path_failed:  # poses the planner accepts, whose straight approach or lift IK cannot follow
+        return ("lift_unreachable" if lift_failed == path_failed else "path_ik_failed"), -1
     if checker is not None and next(grasp_choices(grasps, roi, q_view, None, n, PREGRASP), None) is not None:
         return "arm_collides", -1
     return "ik_failed", -1

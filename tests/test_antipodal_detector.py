@@ -258,3 +258,31 @@ def test_the_all_turns_collision_filter_agrees_with_the_per_grasp_one():
                               np.repeat(depth, phi.size)).reshape(F, -1)
     np.testing.assert_array_equal(free, ref)
     assert 0 < free.sum() < free.size  # both outcomes exercised
+
+
+def test_tall_object_families_get_a_copy_centred_on_its_top():
+    # a 11 cm tall box whose top is not seen: every contact comes from the side faces, centred
+    # somewhere up the side; the raised copies close on the same faces just below the top
+    size, yaw = (0.04, 0.07, 0.11), 0.3
+    pts, T = box_scene([(size, (0.0, 0.0), yaw)], faces="+x -x +y -y")
+    pts_base = pts @ T[:3, :3].T + T[:3, 3]
+
+    def near_top(cfg):
+        g = AntipodalDetector(cfg).detect(pts).transform(T)
+        vertical = g.rotations[:, 2, 0] < -np.cos(np.deg2rad(20))
+        at_top = np.abs(g.translations[:, 2] - size[2]) < 0.006
+        return g, vertical & at_top
+
+    g, m = near_top(AntipodalConfig())
+    cfg = AntipodalConfig()
+    m &= np.isclose(g.depths, cfg.raised_depth)  # (a seed near the top edge gives a near-top family too)
+    assert m.sum() >= 3
+    # the fingertips end raised_depth below the top, on the narrow faces, and touch no point
+    tips = g.translations[m] + g.depths[m, None] * g.rotations[m, :, 0]
+    assert np.all(np.abs(tips[:, 2] - (size[2] - cfg.raised_depth)) < 0.008)
+    assert np.all(np.abs((_rot_z(yaw).T @ g.rotations[m, :, 1].T)[0]) > np.cos(np.deg2rad(12)))
+    assert _fingers_hit(pts_base, g[m]).max() == 0
+    _, m0 = near_top(AntipodalConfig(raised_depth=0.0))
+    assert m0.sum() < near_top(cfg)[1].sum()
+    with pytest.raises(ConfigError):
+        AntipodalConfig(raised_depth=0.06)
