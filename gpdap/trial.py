@@ -82,7 +82,7 @@ class TrialConfig:
 @dataclass
 class TrialResult:
     success: bool = False
-    max_visibility: float = 0.0
+    max_visibility: float = 0.0  # target visibility over the frames of the policy's steps (not the final approach)
     min_distance: float | None = None  # [m] TCP to target (ground truth; None on the real arm)
     collision: bool = False
     lifted: bool = False
@@ -344,6 +344,34 @@ def roi_face_poses(roi, standoff: float, tilts_deg=range(-70, 71, 10)) -> list[n
     return out
 
 
+def roi_lookat_poses(roi, dists=(0.05, 0.065), elevations_deg=(30, 45, 15, 60, 75),
+                     azimuths_deg=(0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75)) -> list[np.ndarray]:
+    """TCP poses (4x4) ``dists`` [m] from the centre of the ROI's top face on the robot's side of it, the approach
+    axis (z) pointing at that point: at each elevation above the horizontal and each azimuth off the line from
+    the target back to the robot's base, the closing axis horizontal (both rolls). At the far edge of the
+    reach, behind tall obstacles, where no pose over the target is reachable, these still bring the TCP
+    within the paper's 10 cm of the target's centre."""
+    c = np.asarray(roi.center, float) + [0.0, 0.0, 0.5 * float(roi.size[2])]
+    back = -np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)  # horizontal, target -> base
+    up = np.array([0.0, 0.0, 1.0])
+    out = []
+    for d in dists:
+        for el in np.deg2rad(np.asarray(elevations_deg, float)):
+            for az in np.deg2rad(np.asarray(azimuths_deg, float)):
+                ca, sa = np.cos(az), np.sin(az)
+                h = np.array([ca * back[0] - sa * back[1], sa * back[0] + ca * back[1], 0.0])
+                u = np.cos(el) * h + np.sin(el) * up  # centre -> TCP
+                z = -u
+                y0 = np.cross(z, up)
+                y0 /= np.linalg.norm(y0)
+                for y in (y0, -y0):  # either roll of the symmetric gripper (J6 reaches only one of them)
+                    T = np.eye(4)
+                    T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+                    T[:3, 3] = c + d * u
+                    out.append(T)
+    return out
+
+
 def choose_grasp(*args, **kwargs):
     """The first of :func:`grasp_choices` (see there), or None."""
     return next(grasp_choices(*args, **kwargs), None)
@@ -403,9 +431,13 @@ class _Runner:
         return getattr(self, "_q_cmd", None) if getattr(self, "_q_cmd", None) is not None else q_meas
 
     # --- judging -------------------------------------------------------------------------------
-    def _metrics(self) -> dict:
+    def _metrics(self, perceiving: bool = False) -> dict:
+        """The judge's figures now. Visibility counts only while ``perceiving`` (the frames of the policy's
+        steps): the paper's visibility criterion is the policy's, so a view the executor's final approach
+        happens to give (a camera brought next to the target by the grasp or the ROI approach) does not
+        count; proximity and collision count throughout."""
         m = self.backend.metrics()
-        if m.get("visibility") is not None:
+        if perceiving and m.get("visibility") is not None:
             self.max_vis = max(self.max_vis, float(m["visibility"]))
         if m.get("distance") is not None:
             self.min_dist = min(self.min_dist, float(m["distance"]))
@@ -433,7 +465,7 @@ class _Runner:
             frame = self.backend.camera.read()
             detect = step % spec.detect_every == 0
             pinfo = self.perception.perceive(frame, q, detect)
-            m = self._metrics()
+            m = self._metrics(perceiving=True)
             T_tcp = forward_kinematics(q)
             if detect and self.cfg.log_images:
                 self.log.rgbd(t_step, frame, pinfo["T_base_cam"], T_tcp)
@@ -654,11 +686,14 @@ class _Runner:
     def _approach_only(self, roi, stop: float = 0.07) -> bool:
         """No grasp to execute: bring the TCP close to the ROI anyway (the paper's proximity criterion), to the
         first reachable, collision-free pose of: the ROI box's face-grasp family backed off 5, 3.5 or 6.5 cm
-        along the approach (:func:`roi_face_poses`: the poses the arm reaches best at the edge of its reach);
+        along the approach (:func:`roi_face_poses`); 7 or 8.5 cm from the centre on the robot's side, looking at
+        it (:func:`roi_lookat_poses`: what is left at the far edge of the reach);
         3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg towards the robot or to either side; else
         as far along the straight line to the ROI centre as IK and the collision check allow (``stop`` [m]
         short). The joint path (direct, or via a raised pose) is collision-checked, the target's box included,
-        before it is sent. Returns whether it moved."""
+        before it is sent. A pose clear of the exact obstacles but not of the grown ones (in clutter, at the edge
+        of the reach: where a grasp would go) is reached as a grasp is: to a pose ``cfg.pregrasp`` back, then in
+        along a straight line (:meth:`_lookat_plan`). Returns whether it moved."""
         from gpdap.trial_backends import planning_checker
 
         q = self._last_cmd(np.asarray(self.arm.state.q, float))
@@ -671,6 +706,7 @@ class _Runner:
         radial = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
         side = np.cross([0.0, 0.0, 1.0], radial)  # (3,) horizontal, perpendicular to the radial
         goals = [T for back in (0.05, 0.035, 0.065) for T in roi_face_poses(roi, back)]
+        goals += roi_lookat_poses(roi)  # at the edge of the reach: short of the target, looking at it
         r2 = np.sqrt(0.5)
         for up in (0.03, 0.05, 0.07):
             for tilt_dir in (radial, r2 * (radial + side), r2 * (radial - side), side, -side):
@@ -695,18 +731,56 @@ class _Runner:
             qq, best = r.q, T
         if best is not None:
             goals.append(best)
-        for T in goals:
-            r = ik_in_reach(T, q, restarts=1)
-            if not r.success or checker.check(r.q).colliding:
+        # close to the target, as close to the obstacles as a grasp gets (the gate's exact check, the target too)
+        exact = planning_checker({"obstacles": [*self.backend.scene.get("obstacles", ()), roi_box]}, inflate=0.0,
+                                 T_flange_cam=self.backend.T_flange_cam)
+        home = getattr(self, "_q_home", None)
+        seeds = [q] if home is None or np.abs(home - q).max() < 1e-3 else [q, home]
+        # each goal from the pose the arm is in, then from the start pose (another IK branch; legs go via it)
+        for seed, T in ((s, T) for s in seeds for T in goals):
+            r = ik_in_reach(T, seed, restarts=1)
+            if not r.success:
                 continue
-            legs = self._plan_legs(r.q, checker)  # direct, else over the obstacles via a raised pose
-            if legs is None:
+            if not checker.check(r.q).colliding:
+                legs = self._plan_legs(r.q, checker)  # direct, else over the obstacles via a raised pose
+                if legs is not None:
+                    self._stream_legs(legs, "approach")
+                    self._metrics()
+                    self._check_collision("approach")
+                    return True
+            if exact.check(r.q).colliding:
                 continue
+            plan = self._lookat_plan(T, r.q, q, checker, exact)
+            if plan is None:
+                continue
+            legs, line = plan
             self._stream_legs(legs, "approach")
+            self._stream(line.q, "approach")
+            self._q_cmd = line.q[-1].copy()
             self._metrics()
             self._check_collision("approach")
             return True
         return False
+
+    def _lookat_plan(self, T, q_goal, q, checker, exact):
+        """As a grasp is executed: joint legs (``checker``: obstacles grown) to ``cfg.pregrasp`` back along the
+        pose's approach axis, then the straight Cartesian line in to ``T``, whose every sample passes the gate
+        and ``exact`` (the obstacles and the target's box as they are). None when any part is blocked."""
+        from gpdap.kinematics.trajectory import cartesian_approach
+
+        T_pre = T.copy()
+        T_pre[:3, 3] -= self.cfg.pregrasp * T[:3, 2]
+        r_pre = ik_in_reach(T_pre, q_goal, restarts=0)
+        if not r_pre.success or checker.check(r_pre.q).colliding:
+            return None
+        try:
+            line = cartesian_approach(r_pre.q, T, self.cfg.approach_speed, gate=None)
+        except (KinematicsError, GpdapError):
+            return None
+        if not self._gate_ok(line.q, r_pre.q) or any(exact.check(x).colliding for x in line.q[::2]):
+            return None
+        legs = self._plan_legs(r_pre.q, checker)
+        return None if legs is None else (legs, line)
 
     def _check_collision(self, phase: str) -> None:
         if self.backend.collided():

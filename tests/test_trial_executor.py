@@ -93,3 +93,40 @@ def test_when_only_the_start_pose_connects_two_poses_the_legs_go_back_through_it
     assert runner._plan_legs(q_goal, q_from=q_from, via_home=False) is None
     runner._q_home = None  # no start pose known: nothing connects them
     assert runner._plan_legs(q_goal, q_from=q_from) is None
+
+
+def test_lookat_poses_stand_off_on_the_robots_side_and_look_at_the_target():
+    from gpdap.trial import roi_lookat_poses
+
+    class Roi:
+        center, size, yaw = (0.63, 0.10, 0.028), (0.05, 0.04, 0.056), 0.3
+
+    top = np.array(Roi.center) + [0, 0, 0.028]
+    poses = roi_lookat_poses(Roi)
+    assert len(poses) == 2 * 5 * 11 * 2
+    for T in poses:
+        R, p = T[:3, :3], T[:3, 3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) > 0.999
+        u = top - p
+        np.testing.assert_allclose(R[:, 2], u / np.linalg.norm(u), atol=1e-12)  # the approach axis looks at it
+        assert abs(R[2, 1]) < 1e-12  # closing axis horizontal
+        assert np.linalg.norm(p - np.array(Roi.center)) < 0.095  # within the paper's 10 cm of the centre
+        assert np.dot(p[:2] - top[:2], -top[:2]) >= 0  # on the robot's side
+        assert p[2] > top[2]  # above the top face
+
+
+def test_a_hidden_far_target_is_approached_within_10_cm_but_visibility_is_judged_on_the_policys_frames(tmp_path):
+    # hard seed 1011: the target at the far edge of the reach (0.64 m) behind a taller box; from the start pose
+    # no grasp is detected and no pose over the target clears the grown obstacles
+    from gpdap.trial import run_trial
+    from gpdap.triallog import read_log
+
+    cfg = make_config(policy="static", level="hard", seed=1011, out=tmp_path)
+    res = run_trial(cfg)
+    assert res.reason == "no_target_grasp" and "approached" in res.message, res.message
+    assert res.min_distance < 0.10 and not res.collision  # the straight line in, as a grasp goes
+    log = read_log(res.log)
+    seen = max(s["metrics"]["visibility"] for s in log.steps)
+    assert res.max_visibility == pytest.approx(seen)  # the final approach's views do not count
+    assert res.max_visibility < 0.8 and not res.success  # so a static camera does not pass on this scene
