@@ -16,7 +16,8 @@ Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
     how often the top-scoring grasp (or a flip/tilt of it) was the one;
   * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm, as a
     ``gpdap.perception.fusion.ROI``) from a view where the target is >= 80 % visible; the seen
-    scene the arm must clear is the cloud outside that box, as 3 mm cubes (``--seen-voxel``; 1 cm
+    scene the arm must clear is all the view saw outside that box (not only the detector's 20 cm
+    crop, ``--seen-crop`` for that), as 3 mm cubes (``--seen-voxel``; 1 cm
     cubes swell the neighbours by up to ~5 mm, while the few feasible grasps at the edge of the
     reach pass within millimetres of them, 0.7 mm in one scene inspected) in a CollisionChecker.
     Outcome codes: lifted / dropped / missed / collision (grasp-and-lift), ik_failed (no grasp on
@@ -170,6 +171,7 @@ class MockPipeline:
         pts = depth_to_points(frame.depth, frame.intrinsics, self.stride).astype(np.float64)
         pts = pts[pts[:, 2] < self.max_range]
         pts = pts[~gripper_mask(pts, self.T_flange_cam)]
+        self.seen = pts  # everything seen (the arm's collision check), before the focus crop
         if focus is not None:  # target-driven: keep what a gripper at the target could touch
             f_cam = np.linalg.inv(T_base_cam)[:3] @ np.append(focus, 1.0)
             pts = pts[np.sum((pts - f_cam) ** 2, axis=1) <= focus_radius ** 2]
@@ -189,6 +191,7 @@ class MockPipeline:
         print("  per stage (median, 848x480): " + ", ".join(parts))
 
 
+SEEN_ALL = True  # the arm's check holds the whole seen cloud, not only the detector's 20 cm crop (--seen-crop)
 SEEN_VOXEL = 0.003  # [m] cube size of the seen scene in the arm check (--seen-voxel)
 
 
@@ -329,7 +332,8 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     T_base_cam = forward_kinematics(q, "flange") @ world.T_flange_cam
     pts, g_all = pipe.run(frame, T_base_cam, focus)
     g = g_all if roi is None else g_all[roi.contains(g_all.translations)]
-    pts_base = pts @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
+    seen = pts if SEEN_ALL is False else pipe.seen
+    pts_base = seen @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
     checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi, voxel=SEEN_VOXEL))
     d = world.data
     state = (d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.time)
@@ -432,6 +436,9 @@ def main():
                     help="seed set: boxes and views from this seed, scenes generate_scene(seed 1000 + 100 * seed + i)")
     ap.add_argument("--seen-voxel", type=float, default=SEEN_VOXEL,
                     help="[m] cube size of the seen scene in the arm's collision check (was 0.01)")
+    ap.add_argument("--seen-crop", action="store_true",
+                    help="the arm's collision check holds only the detector's 20 cm crop of the cloud (as before), "
+                         "not all that the view saw")
     ap.add_argument("--max-tries", type=int, default=MAX_TRIES, help="grasps tried per trial, best first (was 100)")
     ap.add_argument("--selection", choices=("planner", "old", "both"), default=SELECTION,
                     help="which grasp is executed: the trial's planner (gpdap.trial.grasp_choices: flips and "
@@ -442,6 +449,7 @@ def main():
     globals()["SEEN_VOXEL"] = args.seen_voxel
     globals()["MAX_TRIES"] = args.max_tries
     globals()["SELECTION"] = args.selection
+    globals()["SEEN_ALL"] = not args.seen_crop
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:
