@@ -38,3 +38,23 @@ def test_eval_bad_input(capsys):
     assert "extreme" in err and "none, simple, medium, hard" in err
     assert main(["eval", "--policy", "magic", "--trials", "1"]) == 1
     assert "magic" in capsys.readouterr().err
+
+
+def test_wilson_interval_and_the_plot(tmp_path):
+    import pytest
+
+    from gpdap.commands.eval import plot_rows, wilson
+
+    lo, hi = wilson(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-3) and hi == pytest.approx(0.7634, abs=1e-3)
+    assert wilson(0, 20)[0] == 0.0 and wilson(20, 20)[1] == 1.0 and wilson(20, 20)[0] > 0.8
+    a, b = wilson(50, 100)
+    assert b - a < wilson(10, 20)[1] - wilson(10, 20)[0]  # more trials, narrower
+    rows = summarise([{"policy_arg": p, "level_arg": lv, "success": s, "lifted": False, "collision": False, "steps": 1}
+                      for p in ("static", "nbv") for lv in ("none", "hard") for s in (True, False, p == "nbv")])
+    out = tmp_path / "eval.png"
+    plot_rows(rows, out, reference={"paper": {"none": 76, "hard": 55}})
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 300 and img.shape[1] > 400

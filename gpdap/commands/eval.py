@@ -61,6 +61,63 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (95 % by default) of a success rate k/n, as (low, high) fractions."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5 / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def plot_rows(rows: list[dict], path, title: str = "", reference: dict | None = None) -> None:
+    """Grouped bars, one group per level, one bar per policy: success % with its 95 % Wilson interval; the
+    grasp-and-lift % as a hatched inner bar; ``reference`` ({label: {level: %}}) drawn as markers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    levels = list(dict.fromkeys(r["level"] for r in rows))
+    pols = list(dict.fromkeys(r["policy"] for r in rows))
+    cell = {(r["policy"], r["level"]): r for r in rows}
+    w = 0.8 / max(1, len(pols))
+    fig, ax = plt.subplots(figsize=(1.6 + 2.2 * len(levels), 4.8), dpi=110)
+    for i, p in enumerate(pols):
+        xs, ys, lo, hi, lift = [], [], [], [], []
+        for j, lvl in enumerate(levels):
+            r = cell.get((p, lvl))
+            if r is None:
+                continue
+            n, k = r["trials"], round(r["success_rate"] * r["trials"])
+            a, b = wilson(k, n)
+            xs.append(j - 0.4 + w * (i + 0.5))
+            ys.append(100 * r["success_rate"])
+            lo.append(100 * (r["success_rate"] - a))
+            hi.append(100 * (b - r["success_rate"]))
+            lift.append(100 * r["lift_rate"])
+        n_txt = ", ".join(sorted({f"n={cell[(p, lvl)]['trials']}" for lvl in levels if (p, lvl) in cell}))
+        bars = ax.bar(xs, ys, w * 0.92, yerr=[lo, hi], capsize=2, label=f"{Path(p).name} ({n_txt})")
+        ax.bar(xs, lift, w * 0.5, color="white", alpha=0.55, hatch="///", edgecolor=bars.patches[0].get_facecolor()
+               if bars.patches else "k")
+    for label, vals in (reference or {}).items():
+        ax.plot([j for j, lvl in enumerate(levels) if lvl in vals], [vals[lvl] for lvl in levels if lvl in vals],
+                "k_", markersize=28, mew=2, label=label)
+    ax.set_xticks(range(len(levels)), levels)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success % (95 % interval); hatched: grasp-and-lift %")
+    ax.set_title(title or "gpdap eval")
+    ax.legend(fontsize=7, ncol=min(4, len(pols) + len(reference or {})), loc="upper center",
+              bbox_to_anchor=(0.5, -0.08), frameon=False)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 @click.command(name="eval")
 @click.option("--policy", "policies", default="gpdap-default,static,scan,nbv", show_default=True,
               help="Comma-separated policies: the shipped learned policy gpdap-default (or another folder of "
@@ -72,10 +129,12 @@ def format_table(rows: list[dict]) -> str:
 @click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True, help="Parallel trial processes.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Write rows {policy, level, trials, success_rate, lift_rate, collision_rate, mean_steps} as JSON.")
+@click.option("--plot", type=click.Path(path_type=Path), default=None,
+              help="Write a bar chart (PNG) of success % per level and policy, with 95 % intervals.")
 @click.option("--logs", type=click.Path(path_type=Path), default=Path("trials/eval"), show_default=True,
               help="Folder for the per-trial logs.")
 @trial_options
-def command(policies, levels, trials, seed, workers, out, logs, target_from, steps, detect_every, rate, resolution,
+def command(policies, levels, trials, seed, workers, out, plot, logs, target_from, steps, detect_every, rate, resolution,
             placement):
     """Evaluate policies over many mock trials per level; print a table like the paper's Table I."""
     from concurrent.futures import ProcessPoolExecutor
@@ -123,3 +182,7 @@ def command(policies, levels, trials, seed, workers, out, logs, target_from, ste
                                    "results": [{k: v for k, v in r.items() if k != "q_replayed"} for r in results]},
                                   indent=1))
         click.echo(f"wrote {out}")
+    if plot:
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        plot_rows(rows, plot, title=f"gpdap eval: {trials} trials per cell, scene seeds {seed}..{seed + trials - 1}")
+        click.echo(f"wrote {plot}")

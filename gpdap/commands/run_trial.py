@@ -78,8 +78,8 @@ def command(backend, policy, level, seed, can_channel, calib, out, target_from, 
             resolution, placement, yes, as_json):
     """Run one trial: perceive, fuse grasps, act, stream at 200 Hz through the CAN driver, grasp, judge, log.
 
-    Success as in the paper: target visibility >= 80 % reached, TCP within 10 cm of the target, no
-    collision. The log (MCAP, opens in Foxglove) goes to --out; `gpdap replay` reads it.
+    Success as in the paper: target visibility >= 80 % reached (on the frames of the policy's steps),
+    TCP within 10 cm of the target, no collision; grasp-and-lift is reported beside it. The log (MCAP, opens in Foxglove) goes to --out; `gpdap replay` reads it.
     """
     from gpdap.trial import run_trial
 
@@ -101,10 +101,13 @@ def command(backend, policy, level, seed, can_channel, calib, out, target_from, 
         click.echo(json.dumps(d))
     else:
         verdict = click.style("SUCCESS", fg="green") if res.success else click.style("FAILURE", fg="red")
-        click.echo(f"{verdict}: {res.reason} - {res.message}")
+        click.echo(f"{verdict} (the paper's criteria: visibility >= {100 * cfg.success_visibility:.0f} %, TCP within "
+                   f"{100 * cfg.success_distance:.0f} cm, no collision); grasp-and-lift: "
+                   f"{'LIFTED' if res.lifted else 'no'}")
+        click.echo(f"  ended: {res.reason} - {res.message}")
         md = "n/a" if res.min_distance is None else f"{res.min_distance:.3f} m"
-        click.echo(f"  max visibility {100 * res.max_visibility:.0f}%  min distance {md}  collision {res.collision}  "
-                   f"lifted {res.lifted}")
+        click.echo(f"  max visibility {100 * res.max_visibility:.0f}% (policy's frames)  min distance {md}  "
+                   f"collision {res.collision}  lifted {res.lifted}")
         click.echo(f"  steps {res.steps}  sim time {res.sim_time:.2f} s  wall time {res.wall_time:.2f} s  "
                    f"(x{res.sim_time / max(res.wall_time, 1e-9):.1f} real time)")
         click.echo(f"  log {res.log}")
