@@ -48,6 +48,10 @@ def test_wilson_interval_and_the_plot(tmp_path):
     lo, hi = wilson(5, 10)
     assert lo == pytest.approx(0.2366, abs=1e-3) and hi == pytest.approx(0.7634, abs=1e-3)
     assert wilson(0, 20)[0] == 0.0 and wilson(20, 20)[1] == 1.0 and wilson(20, 20)[0] > 0.8
+    for n in range(1, 120):  # the rate always lies inside its interval (float rounding at 0 and 1 included)
+        for k in (0, 1, n // 2, n - 1, n):
+            a, b = wilson(k, n)
+            assert 0.0 <= a <= k / n <= b <= 1.0
     a, b = wilson(50, 100)
     assert b - a < wilson(10, 20)[1] - wilson(10, 20)[0]  # more trials, narrower
     rows = summarise([{"policy_arg": p, "level_arg": lv, "success": s, "lifted": False, "collision": False, "steps": 1}

@@ -69,7 +69,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     d = 1 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5 / d
-    return max(0.0, c - h), min(1.0, c + h)
+    return max(0.0, min(c - h, p)), min(1.0, max(c + h, p))  # rounding must not put p outside its interval
 
 
 def plot_rows(rows: list[dict], path, title: str = "", reference: dict | None = None) -> None:
