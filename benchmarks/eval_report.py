@@ -13,7 +13,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gpdap.commands.eval import plot_rows, summarise, wilson  # noqa: E402
+from gpdap.commands.eval import LEVELS, plot_rows, summarise, wilson  # noqa: E402
 
 PAPER = {"GPD-AP, paper Table I": {"none": 76, "simple": 67, "medium": 62, "hard": 55}}
 
@@ -28,8 +28,10 @@ def main(argv: list[str]) -> int:
         d = json.loads(f.read_text())
         results += d["results"]
         sources.append({"file": f.name, "trials": d.get("trials"), "seed": d.get("seed")})
-    rows = summarise(results)
-    levels = list(dict.fromkeys(r["level"] for r in rows))
+    order = {lvl: i for i, lvl in enumerate(LEVELS)}
+    pols = list(dict.fromkeys(r["policy_arg"] for r in results))  # in the order of the files given
+    rows = sorted(summarise(results), key=lambda r: (pols.index(r["policy"]), order.get(r["level"], 99)))
+    levels = sorted(dict.fromkeys(r["level"] for r in rows), key=lambda lvl: order.get(lvl, 99))
     cell = {(r["policy"], r["level"]): r for r in rows}
     lines = ["| policy | " + " | ".join(levels) + " | mean |", "|---|" + "---|" * (len(levels) + 1)]
     for p in dict.fromkeys(r["policy"] for r in rows):
@@ -52,7 +54,7 @@ def main(argv: list[str]) -> int:
     prefix.parent.mkdir(parents=True, exist_ok=True)
     prefix.with_suffix(".md").write_text(
         "success % [95 % Wilson interval] (grasp-and-lift %), n trials per cell\n\n" + table + "\n")
-    prefix.with_suffix(".json").write_text(json.dumps({"sources": sources, "rows": rows, "results": results}, indent=1))
+    prefix.with_suffix(".json").write_text(json.dumps({"sources": sources, "rows": rows, "results": results}))
     plot_rows(rows, prefix.with_suffix(".png"), title="gpdap eval (mock): success % per level, 95 % intervals",
               reference=PAPER)
     print(table)

@@ -611,6 +611,13 @@ class _Runner:
             traj = plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
         return traj if traj is not None and self._gate_ok(traj.q, q_grasp) else None
 
+    def _replan_lift(self, lift):
+        """The lift planned with the grasp, re-planned from where the driver will step the next stream's first
+        target from (``PiperArm.stream_start``: the last target while the closed fingers left the arm within
+        its resume tolerance of it, else the measured joints); the planned one when that fails."""
+        start = self.arm.stream_start() if hasattr(self.arm, "stream_start") else np.asarray(self.arm.state.q, float)
+        return self._plan_lift(np.asarray(start, float)) or lift
+
     def _stream_legs(self, legs, phase: str) -> None:
         for leg in legs:
             self._stream(leg.q, phase)
@@ -672,9 +679,7 @@ class _Runner:
         self._check_collision("approach")
         self._hold(0.6, "close", gripper=0.0)
         self.backend.before_lift()
-        # planned with the grasp; re-planned from the measured joints when the closed fingers pushed the arm off
-        # its command (the gate checks the first sample against the measured state)
-        lift = self._plan_lift(np.asarray(self.arm.state.q, float)) or lift
+        lift = self._replan_lift(lift)
         self._stream(lift.q, "lift")
         self._q_cmd = lift.q[-1].copy()
         self._hold(0.3, "hold", gripper=0.0)

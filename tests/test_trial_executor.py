@@ -130,3 +130,27 @@ def test_a_hidden_far_target_is_approached_within_10_cm_but_visibility_is_judged
     seen = max(s["metrics"]["visibility"] for s in log.steps)
     assert res.max_visibility == pytest.approx(seen)  # the final approach's views do not count
     assert res.max_visibility < 0.8 and not res.success  # so a static camera does not pass on this scene
+
+
+def test_the_lift_after_closing_is_planned_from_where_the_driver_will_step_from(make_runner):
+    """Closed on the target, the arm lags its last target by more than one cycle's step but less than the
+    driver's resume tolerance: the driver steps the lift's first sample from that last target, so the lift
+    must start there (planned from the measured joints, the gate refused it: 2 trials in the 100-trial eval)."""
+    from gpdap.drivers.piper import PiperConfig
+
+    runner = make_runner([])
+    arm = runner.arm
+    arm.config = PiperConfig(speed_percent=1)  # the firmware holds the joints back, as a grasped box does
+    q1 = arm.state.q + np.array([np.deg2rad(3.0), 0, 0, 0, 0, 0])
+    res = arm.stream(plan_joint_trajectory(arm.state.q, q1, gate=None))
+    runner._q_cmd = res.q_cmd[-1].copy()
+    lag = np.abs(arm.state.q - res.q_cmd[-1])[0]
+    assert arm.safety.limits.max_step[0] < lag < arm.config.resume_tolerance
+    start = arm.stream_start()
+    np.testing.assert_array_equal(start, res.q_cmd[-1])
+    stale = runner._plan_lift(np.asarray(arm.state.q, float))
+    assert stale is not None and not runner._gate_ok(stale.q, start)  # what the trial did: refused
+    lift = runner._replan_lift(stale)  # the trial's re-plan after closing
+    assert lift is not None and runner._gate_ok(lift.q, start)
+    arm.config = PiperConfig()
+    assert runner._stream(lift.q, "lift").completed
