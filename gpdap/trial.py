@@ -393,6 +393,7 @@ class _Runner:
                                      detector=AntipodalDetector(AntipodalConfig(seed=config.seed)),
                                      fusion=GraspFusion(), locator=make_locator(config.target_from, backend.scene))
         self.max_vis, self.min_dist, self.collision = 0.0, math.inf, False
+        self._q_home = None  # the trial's start pose, set by run()
 
     # --- arm -----------------------------------------------------------------------------------
     def _stream(self, traj, phase: str, gripper=None):
@@ -589,7 +590,7 @@ class _Runner:
                 legs.append(None if legs[-1] is None else self._joint_plan(b, checker, q_from=legs[-1].q[-1]))
             if all(leg is not None for leg in legs):
                 return legs
-        home = getattr(self, "_q_home", None)
+        home = self._q_home
         if via_home and home is not None and np.abs(q0 - home).max() > 1e-3:
             back = self._joint_plan(home, checker, q_from=q0)
             rest = None if back is None else self._plan_legs(q_goal, checker, q_from=back.q[-1], via_home=False)
@@ -615,8 +616,7 @@ class _Runner:
         """The lift planned with the grasp, re-planned from where the driver will step the next stream's first
         target from (``PiperArm.stream_start``: the last target while the closed fingers left the arm within
         its resume tolerance of it, else the measured joints); the planned one when that fails."""
-        start = self.arm.stream_start() if hasattr(self.arm, "stream_start") else np.asarray(self.arm.state.q, float)
-        return self._plan_lift(np.asarray(start, float)) or lift
+        return self._plan_lift(self.arm.stream_start()) or lift
 
     def _stream_legs(self, legs, phase: str) -> None:
         for leg in legs:
@@ -691,8 +691,8 @@ class _Runner:
     def _approach_only(self, roi, stop: float = 0.07) -> bool:
         """No grasp to execute: bring the TCP close to the ROI anyway (the paper's proximity criterion), to the
         first reachable, collision-free pose of: the ROI box's face-grasp family backed off 5, 3.5 or 6.5 cm
-        along the approach (:func:`roi_face_poses`); 7 or 8.5 cm from the centre on the robot's side, looking at
-        it (:func:`roi_lookat_poses`: what is left at the far edge of the reach);
+        along the approach (:func:`roi_face_poses`); 5 or 6.5 cm from the top face's centre on the robot's side,
+        looking at it (:func:`roi_lookat_poses`: what is left at the far edge of the reach);
         3, 5 or 7 cm above the ROI top looking down, tilted 30-75 deg towards the robot or to either side; else
         as far along the straight line to the ROI centre as IK and the collision check allow (``stop`` [m]
         short). The joint path (direct, or via a raised pose) is collision-checked, the target's box included,
@@ -739,7 +739,7 @@ class _Runner:
         # close to the target, as close to the obstacles as a grasp gets (the gate's exact check, the target too)
         exact = planning_checker({"obstacles": [*self.backend.scene.get("obstacles", ()), roi_box]}, inflate=0.0,
                                  T_flange_cam=self.backend.T_flange_cam)
-        home = getattr(self, "_q_home", None)
+        home = self._q_home
         seeds = [q] if home is None or np.abs(home - q).max() < 1e-3 else [q, home]
         # each goal from the pose the arm is in, then from the start pose (another IK branch; legs go via it)
         for seed, T in ((s, T) for s in seeds for T in goals):
@@ -755,7 +755,7 @@ class _Runner:
                     return True
             if exact.check(r.q).colliding:
                 continue
-            plan = self._lookat_plan(T, r.q, q, checker, exact)
+            plan = self._lookat_plan(T, r.q, checker, exact)
             if plan is None:
                 continue
             legs, line = plan
@@ -767,7 +767,7 @@ class _Runner:
             return True
         return False
 
-    def _lookat_plan(self, T, q_goal, q, checker, exact):
+    def _lookat_plan(self, T, q_goal, checker, exact):
         """As a grasp is executed: joint legs (``checker``: obstacles grown) to ``cfg.pregrasp`` back along the
         pose's approach axis, then the straight Cartesian line in to ``T``, whose every sample passes the gate
         and ``exact`` (the obstacles and the target's box as they are). None when any part is blocked."""
