@@ -22,8 +22,8 @@ Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
     reach pass within millimetres of them, 0.7 mm in one scene inspected) in a CollisionChecker.
     Outcome codes: lifted / dropped / missed / collision (grasp-and-lift), ik_failed (no grasp on
     the target reachable), arm_collides (reachable ones all blocked), lift_unreachable (the
-    planner's poses all lack IK 5 cm straight above: the metric's lift, also planned by the
-    trial, leaves the reach), path_ik_failed (a straight approach IK cannot follow), no_grasp,
+    planner's poses all lack IK 5 cm above, straight or pulled back towards the base: the
+    metric's lift, also planned by the trial, leaves the reach), path_ik_failed (a straight approach IK cannot follow), no_grasp,
     no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
     The ground-truth reference (``sim_mock.graspability``, which checks no lift) is printed
     beside it, never used.
@@ -51,7 +51,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from gpdap.perception.antipodal import AntipodalDetector  # noqa: E402
 from gpdap.perception.fusion import GraspFusion  # noqa: E402
 from gpdap.kinematics.model import GRIPPER_STROKE  # noqa: E402
-from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup, grasp_to_tcp_pose  # noqa: E402
+from gpdap.perception.grasps import FLIP_APPROACH, GraspGroup, grasp_to_tcp_pose, lift_poses  # noqa: E402
 from sim_mock.graspability import oracle_feasible  # noqa: E402
 
 
@@ -191,6 +191,7 @@ class MockPipeline:
         print("  per stage (median, 848x480): " + ", ".join(parts))
 
 
+COLLISION = "layout"  # --collision: the arm's obstacles: the scene layout as the trial has it, or the seen cloud
 SEEN_ALL = True  # the arm's check holds the whole seen cloud, not only the detector's 20 cm crop (--seen-crop)
 SEEN_VOXEL = 0.003  # [m] cube size of the seen scene in the arm check (--seen-voxel)
 
@@ -209,7 +210,7 @@ def cloud_obstacles(points_base, roi, voxel=SEEN_VOXEL, min_z=0.005):
     return [Obstacle.from_box(c, (voxel,) * 3, name=f"cloud{i}") for i, c in enumerate(voxel_downsample(p, voxel))]
 
 
-MAX_TRIES = 400  # grasps tried per trial, best first (--max-tries; the detector returns at most 400)
+MAX_TRIES = None  # grasp families tried per trial, best first (--max-tries; default: the trial's TrialConfig.grasp_candidates)
 
 
 def execute_best(world, grasps, target, q_view, checker=None, max_tries=None):
@@ -224,7 +225,7 @@ def execute_best(world, grasps, target, q_view, checker=None, max_tries=None):
     from sim_mock.metrics import grasp_and_lift
 
     blocked = False
-    max_tries = MAX_TRIES if max_tries is None else max_tries
+    max_tries = (MAX_TRIES or 400) if max_tries is None else max_tries
     for i in range(min(len(grasps), max_tries)):
         R, t, d, w = grasps.rotations[i], grasps.translations[i], grasps.depths[i], grasps.widths[i]
         for Ri in (R, R @ FLIP_APPROACH):
@@ -261,36 +262,64 @@ class _AllPoints:
         return np.ones(len(points), dtype=bool)
 
 
-def execute_planned(world, grasps, roi, target, q_view, checker=None, max_tries=None):
+def _path_clear(world, T_g, q_pre, checker, width) -> bool:
+    """The trial's check of the grasp's straight approach and of its lift (``_Runner._sweep_clear``, the
+    layout's exact boxes with ``TrialConfig.sweep_clearance``): every waypoint of the lines
+    ``sim_mock.metrics.grasp_and_lift`` follows, the gripper at the approach's opening, then closed,
+    clear of ``checker``."""
+    from gpdap.trial import approach_opening
+    from sim_mock.metrics import _line_ik
+
+    T_pre = T_g.copy()
+    T_pre[:3, 3] -= PREGRASP * T_g[:3, 2]
+    approach = _line_ik(T_pre, T_g, q_pre, 8)
+    if approach is None or any(checker.check(q, approach_opening(width)).colliding for q in approach):
+        return False
+    for T_up in lift_poses(T_g, LIFT):
+        lift = _line_ik(T_g, T_up, approach[-1], 5)
+        if lift is not None:
+            return not any(checker.check(q, 0.0).colliding for q in lift)
+    return True  # no lift at all: grasp_and_lift reports it (ik_failed)
+
+
+def execute_planned(world, grasps, roi, target, q_view, checker=None, max_tries=None, grasp_checker=None,
+                    path_checker=None):
     """The trial's own approach planner picks the grasp: :func:`gpdap.trial.grasp_choices` (the best
-    grasps inside ``roi`` in score order, each with its 180-deg flip and turned about the closing
-    axis by ``gpdap.trial.TILTS``; IK of the pre-grasp and the grasp, the arm clear of ``checker``,
-    the seen scene, at both). Each pose it yields is run through ``sim_mock.metrics.grasp_and_lift``
+    grasp families inside ``roi`` in score order, as many as the trial tries,
+    ``TrialConfig.grasp_candidates`` unless ``--max-tries``; each with its 180-deg flip, turned about
+    the closing axis by ``gpdap.trial.TILTS`` and, where it collides, shallower; IK of the pre-grasp
+    and the grasp, the arm clear of ``checker``, the seen scene, at both). Each pose it yields is run through ``sim_mock.metrics.grasp_and_lift``
     (the tilted TCP pose itself) until one is not ``ik_failed`` (its straight approach or lift IK
     cannot follow). Returns (reason, rank) as :func:`execute_best`, plus ``lift_unreachable`` (every
-    pose the planner accepted has no IK 5 cm straight above it: the metric's lift, which the trial
+    pose the planner accepted has no IK 5 cm above it, straight or pulled back: the metric's lift, which the trial
     also plans, leaves the reach) and ``path_ik_failed`` (some straight approach cannot be followed);
     rank counts the grasps inside ``roi`` that score higher than the executed one."""
     from gpdap.trial import grasp_choices, ik_in_reach
     from sim_mock.metrics import grasp_and_lift
 
+    from gpdap.trial import TrialConfig
+
     if len(grasps) == 0:
         return "no_grasp", -1
-    n = MAX_TRIES if max_tries is None else max_tries
+    n = (MAX_TRIES or TrialConfig().grasp_candidates) if max_tries is None else max_tries
     scores = grasps.scores[roi.contains(grasps.translations)]
     path_failed = lift_failed = 0
-    for T_g, _T_pre, q_pre, w, score in grasp_choices(grasps, roi, q_view, checker, n, PREGRASP):
+    blocked = False
+    for T_g, _T_pre, q_pre, w, score in grasp_choices(grasps, roi, q_view, checker, n, PREGRASP,
+                                                      grasp_collision=grasp_checker):
+        if path_checker is not None and not _path_clear(world, T_g, q_pre, path_checker, w):
+            blocked = True
+            continue
         world.teleport_arm(q_pre)  # grasp_and_lift seeds its straight-line IK here
         res = grasp_and_lift(world, T_g, float(w), target=target, pre_distance=PREGRASP)
         if res.reason != "ik_failed":
             return res.reason, int(np.sum(scores > score))
         path_failed += 1
-        T_up = T_g.copy()
-        T_up[2, 3] += LIFT
-        lift_failed += not ik_in_reach(T_up, q_pre, restarts=2).success
+        lift_failed += not any(ik_in_reach(T_up, q_pre, restarts=2).success for T_up in lift_poses(T_g, LIFT))
     if path_failed:  # poses the planner accepts, whose straight approach or lift IK cannot follow
         return ("lift_unreachable" if lift_failed == path_failed else "path_ik_failed"), -1
-    if checker is not None and next(grasp_choices(grasps, roi, q_view, None, n, PREGRASP), None) is not None:
+    if blocked or (checker is not None and next(grasp_choices(grasps, roi, q_view, None, n, PREGRASP), None)
+                   is not None):
         return "arm_collides", -1
     return "ik_failed", -1
 
@@ -314,7 +343,7 @@ def _view_for(world, center, rng, tries=12, min_visible=0.0, target=None):
     return None
 
 
-def _trial(world, q, pipe, target, seed, roi=None, focus=None):
+def _trial(world, q, pipe, target, seed, roi=None, focus=None, obstacles=None):
     """One view, one detection; the grasp executed by ``SELECTION`` (``both``: the old selection
     and the planner's from the same detection, the world restored in between). Returns
     {selection: (reason, rank)}."""
@@ -334,7 +363,20 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
     g = g_all if roi is None else g_all[roi.contains(g_all.translations)]
     seen = pts if SEEN_ALL is False else pipe.seen
     pts_base = seen @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
-    checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi, voxel=SEEN_VOXEL))
+    if COLLISION == "layout":  # the trial's own: the layout's boxes grown 1.5 cm to plan, exact ones to gate
+        from gpdap.trial_backends import make_gate, planning_checker
+
+        scene = {"obstacles": [o.to_dict() if hasattr(o, "to_dict") else o for o in (obstacles or ())]}
+        from gpdap.kinematics.collision import CollisionChecker as _CC
+        from gpdap.trial import TrialConfig
+        from gpdap.trial_backends import layout_obstacles
+
+        checker = planning_checker(scene, T_flange_cam=world.T_flange_cam)
+        gate = make_gate(scene).collision
+        sweep = _CC(obstacles=tuple(layout_obstacles(scene)), margin=TrialConfig().sweep_clearance)
+    else:  # perception only: what the view saw outside the target's ROI
+        checker = CollisionChecker(obstacles=cloud_obstacles(pts_base, roi, voxel=SEEN_VOXEL))
+        gate = sweep = None
     d = world.data
     state = (d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.time)
     out = {}
@@ -344,7 +386,8 @@ def _trial(world, q, pipe, target, seed, roi=None, focus=None):
         if sel == "old":
             out[sel] = execute_best(world, g, target, q, checker)
         else:
-            out[sel] = execute_planned(world, g_all, roi or _AllPoints(), target, q, checker)
+            out[sel] = execute_planned(world, g_all, roi or _AllPoints(), target, q, checker, grasp_checker=gate,
+                                       path_checker=sweep)
     if os.environ.get("PERCEPTION_VERBOSE"):
         print(f"    {len(g_all)} grasps, {len(g)} on the target: {out}")
     return out
@@ -404,7 +447,8 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
         q = _view_for(world, np.array(tb.center), rng, tries=20, min_visible=0.8, target=world.target)
         roi = ROI(tuple(tb.center), tuple(np.asarray(tb.size) + 0.02), float(tb.yaw))  # the box + 1 cm
         out = ({k: ("no_view", -1) for k in _sels()} if q is None
-               else _trial(world, q, pipe, world.target, i, roi=roi, focus=np.asarray(tb.center)))
+               else _trial(world, q, pipe, world.target, i, roi=roi, focus=np.asarray(tb.center),
+                           obstacles=spec.obstacles))
         if os.environ.get("PERCEPTION_VERBOSE"):
             print(f"  scene {first_scene + i}: {out}")
         for k, (reason, rank) in out.items():
@@ -439,17 +483,23 @@ def main():
     ap.add_argument("--seen-crop", action="store_true",
                     help="the arm's collision check holds only the detector's 20 cm crop of the cloud (as before), "
                          "not all that the view saw")
-    ap.add_argument("--max-tries", type=int, default=MAX_TRIES, help="grasps tried per trial, best first (was 100)")
+    ap.add_argument("--max-tries", type=int, default=MAX_TRIES, help="grasp families tried per trial, best first (default: the trial's own "
+                    "TrialConfig.grasp_candidates; the old selection: 400 grasps)")
     ap.add_argument("--selection", choices=("planner", "old", "both"), default=SELECTION,
                     help="which grasp is executed: the trial's planner (gpdap.trial.grasp_choices: flips and "
                          "tilts about the closing axis), the old one (either symmetric reading only), or both "
                          "side by side from the same detections")
+    ap.add_argument("--collision", choices=("layout", "seen"), default=COLLISION,
+                    help="what the arm keeps clear of: the scene's layout (the trial's planner: boxes grown 1.5 cm "
+                         "for the poses, the safety gate's exact boxes for the grasp, its approach and lift), or "
+                         "only what the single view saw (no layout: perception alone)")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
     globals()["SEEN_VOXEL"] = args.seen_voxel
     globals()["MAX_TRIES"] = args.max_tries
     globals()["SELECTION"] = args.selection
     globals()["SEEN_ALL"] = not args.seen_crop
+    globals()["COLLISION"] = args.collision
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     bench_speed()
     if not args.speed_only:

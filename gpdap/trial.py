@@ -56,7 +56,10 @@ class TrialConfig:
     out_dir: str = "trials"
     pregrasp: float = 0.08  # [m] back along the approach
     lift: float = 0.05  # [m]
-    grasp_candidates: int = 8  # best ROI grasps tried in turn at the trigger
+    grasp_candidates: int = 8  # best ROI grasp families tried in turn at the trigger (grasp_choices)
+    # [m] the grasp's straight approach (gripper at its approach opening) and its lift keep this clear of the
+    # layout's exact boxes: the arm lags a planned line by a millimetre or two, the gate's own check has none
+    sweep_clearance: float = 0.004
     approach_speed: float = 0.1  # [m/s] straight-line approach and lift
     success_visibility: float = 0.8
     success_distance: float = 0.10  # [m]
@@ -72,6 +75,8 @@ class TrialConfig:
             raise ConfigError(f"unknown target locator {self.target_from!r}; choose one of layout, color")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        if not 0.0 <= self.sweep_clearance < 0.05:
+            raise ConfigError(f"sweep_clearance must be in [0, 0.05) m, got {self.sweep_clearance}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -285,42 +290,88 @@ def ik_in_reach(T_base_tcp, q_seed, **kwargs) -> IKResult:
 TILTS = np.deg2rad([0.0] + [v for a in (5, 10, 15, 20, 25, 30, 40, 50, 60) for v in (a, -a)])
 
 
+APPROACH_EXTRA_OPENING = 0.02  # [m] the gripper approaches open this much wider than the grasp width
+
+
+def approach_opening(width: float) -> float:
+    """The gripper opening [m] for the approach to a grasp of ``width`` [m]: 2 cm wider, within the stroke
+    (what :meth:`_Runner._grasp` and ``sim_mock.metrics.grasp_and_lift`` open to)."""
+    return min(GRIPPER_STROKE, float(width) + APPROACH_EXTRA_OPENING)
+
+
 def _about_closing(R: np.ndarray, a: float) -> np.ndarray:
     """R turned by ``a`` about its own closing axis (column y): the fingers keep their contact faces."""
     c, s = np.cos(a), np.sin(a)
     return R @ np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
+SHALLOWER_STEP = 0.01  # [m] a grasp that collides is also tried this much shallower, again and again,
+MIN_GRASP_DEPTH = 0.02  # [m] down to fingertips this far past the contact surface (or the detected depth if less)
+
+
+def _depths(d: float):
+    """The detected depth ``d`` [m], then shallower ones in SHALLOWER_STEP steps down to MIN_GRASP_DEPTH."""
+    yield d
+    k = 1
+    while d - k * SHALLOWER_STEP >= MIN_GRASP_DEPTH - 1e-9:
+        yield d - k * SHALLOWER_STEP
+        k += 1
+
+
+FAMILY_TRANSLATION = 0.01  # [m] fused grasps this close, with closing axes within FAMILY_ANGLE, are one family
+FAMILY_ANGLE = np.deg2rad(8.0)  # (the detector's own family NMS, AntipodalConfig.nms_*)
+
+
 def grasp_choices(fused, roi, q, collision, n: int, pregrasp: float, restarts: int = 2, grasp_collision=None):
-    """The best fused grasps inside the ROI, in score order, and for each the variants a parallel gripper
+    """The best ``n`` grasp families inside the ROI, in score order, and for each the variants a parallel gripper
     executes the same way: turned 180 deg about the approach, and tilted about the closing axis (the
     fingers still close on the same two faces; needed at the edge of the reach, where the detected
     approach may be out of reach). The first whose pre-grasp and grasp poses IK reaches, collision-free
-    (table, layout obstacles), with the approach pointing down at least a little, wins.
+    (table, layout obstacles; at the grasp with the gripper at the approach's opening), with the approach
+    pointing down at least a little, wins. A variant that reaches but collides is tried shallower
+    (:func:`_depths`: fingertips 1 cm less far past the contacts, at least 2 cm): among neighbours the
+    wrist is what hits them, and the detector's family keeps only its best-scoring, usually deepest,
+    depth. A fused grasp within FAMILY_TRANSLATION of a better one, closing along the same axis (its turn
+    about that axis, as the detector emits them), is not tried again and does not count in ``n``.
     Yields (T_grasp, T_pre, q_pre, width, score), best first."""
     from gpdap.perception.grasps import grasp_to_tcp_pose
 
     if roi is None or fused is None or len(fused) == 0:
         return
+    gc = grasp_collision if grasp_collision is not None else collision
     inside = np.flatnonzero(roi.contains(fused.translations))
-    order = inside[np.argsort(-fused.scores[inside], kind="stable")][:n]
+    order = inside[np.argsort(-fused.scores[inside], kind="stable")]
+    tried_t, tried_c = np.zeros((0, 3)), np.zeros((0, 3))
     for i in order:
-        R, t, d, w = fused.rotations[i], fused.translations[i], float(fused.depths[i]), float(fused.widths[i])
+        if len(tried_t) >= n:
+            return
+        R, t, d0, w = fused.rotations[i], fused.translations[i], float(fused.depths[i]), float(fused.widths[i])
+        # one family per centre and closing axis: its other turns about that axis are the TILTS below
+        if len(tried_t) and np.any((np.sum((tried_t - t) ** 2, axis=1) <= FAMILY_TRANSLATION ** 2)
+                                   & (np.abs(tried_c @ R[:, 1]) >= np.cos(FAMILY_ANGLE))):
+            continue
+        tried_t, tried_c = np.vstack([tried_t, t]), np.vstack([tried_c, R[:, 1]])
         for tilt in TILTS:
             for flip in (False, True):  # a parallel gripper is symmetric about its approach axis
                 Ri = _about_closing(R @ np.diag([1.0, -1.0, -1.0]) if flip else R, tilt)
                 if Ri[2, 0] > -0.2:  # approach (column x) must point down: fingers never sweep the table
                     continue
-                T_g = grasp_to_tcp_pose(Ri, t, d)
-                T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
-                r_pre = ik_in_reach(T_pre, q, restarts=restarts)
-                if not r_pre.success or (collision is not None and collision.check(r_pre.q).colliding):
-                    continue
-                r_g = ik_in_reach(T_g, r_pre.q, restarts=0)
-                gc = grasp_collision if grasp_collision is not None else collision
-                if not r_g.success or (gc is not None and gc.check(r_g.q, w).colliding):
-                    continue
-                yield T_g, T_pre, r_pre.q, w, float(fused.scores[i])
+                for d in _depths(d0):
+                    T_g = grasp_to_tcp_pose(Ri, t, d)
+                    T_pre = grasp_to_tcp_pose(Ri, t, d, standoff=pregrasp)
+                    r_pre = ik_in_reach(T_pre, q, restarts=restarts)
+                    if not r_pre.success:
+                        break  # shallower is no nearer the reach to speak of
+                    if collision is not None and collision.check(r_pre.q).colliding:
+                        continue
+                    r_g = ik_in_reach(T_g, r_pre.q, restarts=0)
+                    if not r_g.success:
+                        break
+                    # the fingers stand at the approach's opening there, until they close
+                    if gc is not None and gc.check(r_g.q, approach_opening(w)).colliding:
+                        continue
+                    yield T_g, T_pre, r_pre.q, w, float(fused.scores[i])
+                    break
 
 
 def roi_face_poses(roi, standoff: float, tilts_deg=range(-70, 71, 10)) -> list[np.ndarray]:
@@ -394,6 +445,11 @@ class _Runner:
                                      fusion=GraspFusion(), locator=make_locator(config.target_from, backend.scene))
         self.max_vis, self.min_dist, self.collision = 0.0, math.inf, False
         self._q_home = None  # the trial's start pose, set by run()
+        from gpdap.kinematics.collision import CollisionChecker
+        from gpdap.trial_backends import layout_obstacles
+
+        self._sweep = CollisionChecker(obstacles=tuple(layout_obstacles(backend.scene or {})),
+                                       margin=config.sweep_clearance)
 
     # --- arm -----------------------------------------------------------------------------------
     def _stream(self, traj, phase: str, gripper=None):
@@ -538,6 +594,11 @@ class _Runner:
             return False
         return True
 
+    def _sweep_clear(self, Q, width: float) -> bool:
+        """Whether every sample of ``Q`` (a grasp's approach or lift) keeps ``cfg.sweep_clearance`` from the
+        layout's exact boxes with the gripper open ``width`` [m]."""
+        return not any(self._sweep.check(q, width).colliding for q in np.asarray(Q, float).reshape(-1, 6))
+
     def _joint_plan(self, q_goal, checker=None, q_from=None):
         """A ruckig plan from ``q_from`` (default: the last command) to ``q_goal``; None when the planning checker
         (``checker``, default: obstacles grown 1.5 cm) finds a sample colliding or the gate would refuse a sample."""
@@ -599,18 +660,22 @@ class _Runner:
         return None
 
     def _plan_lift(self, q_grasp):
-        """The lift from the grasp configuration: ``cfg.lift`` straight up (a Cartesian line), else in joint
-        space to the raised pose; None when neither exists."""
+        """The lift from the grasp configuration: ``cfg.lift`` up, straight (a Cartesian line), else in joint
+        space to the raised pose; where neither passes the gate, the same pulled back towards the base
+        (:func:`gpdap.perception.grasps.lift_poses`: at the far edge of the reach straight up leaves it).
+        None when none exists."""
         from gpdap.kinematics.trajectory import cartesian_approach, plan_joint_trajectory
+        from gpdap.perception.grasps import lift_poses
 
-        T_up = forward_kinematics(q_grasp)
-        T_up[2, 3] += self.cfg.lift
-        try:
-            traj = cartesian_approach(q_grasp, T_up, self.cfg.approach_speed, gate=None)
-        except (KinematicsError, GpdapError):
-            r = ik_in_reach(T_up, q_grasp, restarts=0)
-            traj = plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
-        return traj if traj is not None and self._gate_ok(traj.q, q_grasp) else None
+        for T_up in lift_poses(forward_kinematics(q_grasp), self.cfg.lift):
+            try:
+                traj = cartesian_approach(q_grasp, T_up, self.cfg.approach_speed, gate=None)
+            except (KinematicsError, GpdapError):
+                r = ik_in_reach(T_up, q_grasp, restarts=0)
+                traj = plan_joint_trajectory(q_grasp, r.q, gate=None) if r.success else None
+            if traj is not None and self._gate_ok(traj.q, q_grasp) and self._sweep_clear(traj.q, 0.0):
+                return traj
+        return None
 
     def _replan_lift(self, lift):
         """The lift planned with the grasp, re-planned from where the driver will step the next stream's first
@@ -650,6 +715,8 @@ class _Runner:
                 continue
             if not self._gate_ok(approach.q, q_pre):  # the fingers' sweep, open, against the obstacles
                 continue
+            if not self._sweep_clear(approach.q, approach_opening(width)):  # with room for tracking errors
+                continue
             lift = self._plan_lift(approach.q[-1])
             if lift is None:  # closed on it, the arm could not lift it (edge of the reach, J3 at its margin)
                 continue
@@ -669,7 +736,7 @@ class _Runner:
         T_g, width, score, to_pre, approach, lift = plan
         self.log.event(self.arm.clock.now(), "grasp", f"grasp score {score:.3f} width {width * 1e3:.1f} mm at "
                        f"{np.round(T_g[:3, 3], 3).tolist()}" + (" (via a raised pose)" if len(to_pre) > 1 else ""))
-        open_w = min(GRIPPER_STROKE, width + 0.02)
+        open_w = approach_opening(width)
         self._stream_legs(to_pre, "pregrasp")
         self._hold(0.1, "open", gripper=open_w)
         self._check_collision("pregrasp")

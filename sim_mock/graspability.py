@@ -41,11 +41,12 @@ from gpdap.kinematics.fk import link_poses
 from gpdap.kinematics.ik import analytic_candidates
 from gpdap.kinematics.model import (GRIPPER_STROKE, NOMINAL_T_FLANGE_CAM, Capsule, default_model, finger_boxes,
                                     link_shapes)
-from gpdap.perception.grasps import TIP_BEYOND_TCP
+from gpdap.perception.grasps import TIP_BEYOND_TCP, lift_poses
 
 TILTS_DEG = tuple(range(-70, 71, 10))
 STANDOFF = 0.08  # [m] pre-grasp distance along the approach
 DEPTH = 0.02  # [m] fingertips past the top face's centre
+LIFT = 0.05  # [m] the grasp-and-lift metric's lift (sim_mock.metrics.grasp_and_lift), straight up
 PREGRASP_MARGIN = 0.015  # [m] the trial's planning inflation (gpdap.trial_backends.planning_checker)
 _BOUND_PAD = 0.005  # [m] extra slack on the sphere bound (it only decides what to check exactly)
 
@@ -156,7 +157,7 @@ class TargetGrasps:
     ``q_pregrasp`` / ``q_grasp`` (N, 6) [rad], ``widths`` (N,) [m] gripper opening checked."""
 
     def __init__(self, target=None, *, tilts_deg=TILTS_DEG, q_seed=READY_Q, pregrasp_margin: float = 0.0,
-                 _arrays=None):
+                 lift: float = LIFT, _arrays=None):
         self.pregrasp_margin = float(pregrasp_margin)
         if _arrays is not None:
             self._a = _arrays
@@ -169,6 +170,9 @@ class TargetGrasps:
                 continue
             q_g = _reach(T, q_pre)
             if q_g is None or checker.check(q_g, w).colliding:
+                continue
+            # the grasp-and-lift metric raises the closed grasp 5 cm, straight up or pulled back towards the base
+            if lift > 0.0 and not any(_reach(T_up, q_g) is not None for T_up in lift_poses(T, lift)):
                 continue
             rows.append((T, T_pre, q_pre, q_g, w))
         n = len(rows)

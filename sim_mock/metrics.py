@@ -9,8 +9,8 @@ the policy never sees them.
 * :func:`collision`: arm (links, palm, fingers, camera housing) contacts with an obstacle or the
   table, from MuJoCo's contact list of the current state.
 * :func:`grasp_and_lift`: teleport to a pre-grasp, approach along the gripper's approach axis,
-  close, lift 5 cm, hold; then :func:`is_lifted` (the target rose with the TCP and both fingers
-  touch it).
+  close, lift 5 cm (straight up, or up and pulled back towards the base at the edge of the
+  reach), hold; then :func:`is_lifted` (the target rose with the TCP and both fingers touch it).
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ import numpy as np
 from gpdap.errors import ConfigError
 from gpdap.kinematics import solve_ik
 from gpdap.kinematics.model import GRIPPER_STROKE
+from gpdap.perception.grasps import lift_poses
 from sim_mock.camera import d405_intrinsics
 
 
@@ -159,7 +160,9 @@ def grasp_and_lift(world, T_base_tcp_grasp, width: float, *, target: str | None 
     ``width``: the grasp's opening [m]; the gripper opens to ``width`` + 2 cm (capped at the
     stroke) for the approach. The arm is teleported to the pre-grasp ``pre_distance`` back along
     the approach, moves in on a straight line at ``speed`` [m/s], closes, lifts ``lift`` [m]
-    straight up (base z) and holds ``hold_time`` [s]. Success: the target rose at least
+    (straight up, base z; where IK cannot follow that line, at the edge of the reach, up and pulled back
+    towards the base: :func:`gpdap.perception.grasps.lift_poses`, as the trial lifts) and holds
+    ``hold_time`` [s]. Success: the target rose at least
     ``min_rise_fraction * lift`` and both fingers still touch it.
     """
     tname = _target(world, target)
@@ -170,11 +173,13 @@ def grasp_and_lift(world, T_base_tcp_grasp, width: float, *, target: str | None 
         raise ConfigError(f"grasp width must be in 0..{GRIPPER_STROKE} m, got {width}")
     T_pre = T_g.copy()
     T_pre[:3, 3] -= pre_distance * T_g[:3, 2]
-    T_up = T_g.copy()
-    T_up[:3, 3] += np.array([0.0, 0.0, lift])
     q0 = world.arm_qpos()
     approach = _line_ik(T_pre, T_g, q0, 8)
-    lift_path = _line_ik(T_g, T_up, approach[-1], 5) if approach else None
+    lift_path = None
+    for T_up in (lift_poses(T_g, lift) if approach else ()):  # straight up, else pulled back towards the base
+        lift_path = _line_ik(T_g, T_up, approach[-1], 5)
+        if lift_path is not None:
+            break
     z0 = float(world.box_pose(tname)[2, 3])
     if approach is None or lift_path is None:
         return LiftResult(False, "ik_failed", 0.0, False, finger_contacts(world, tname), None)

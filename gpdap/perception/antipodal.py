@@ -73,6 +73,10 @@ class AntipodalConfig:
     view_weight: float = 0.2  # score share lost by an approach at 90 deg to the camera's line of sight
     friction: float = 0.6  # mu; cone half-angle atan(mu)
     margin: float = 0.008  # [m] finger clearance on each side of the object
+    # [m] the executor approaches with the gripper this much wider than the grasp width (gpdap.trial.
+    # approach_opening), then closes: the collision filter clears the fingers' whole slab, from the
+    # grasp width out to that opening (within the stroke)
+    approach_opening: float = 0.02
     stroke: float = GRIPPER_STROKE  # [m] maximum opening
     finger_thickness: float = 0.012  # [m] along closing
     finger_height: float = 0.022  # [m] pad extent along the grasp's height axis
@@ -87,7 +91,7 @@ class AntipodalConfig:
     plane_tol: float = 0.004  # [m]
     nms_translation: float = 0.01  # [m] contacts closer than this, with closing axes within
     nms_rotation: float = np.deg2rad(8.0)  # [rad] this angle, give the same family of turned approaches
-    max_grasps: int = 400
+    max_grasps: int = 1200  # the output, best first: ~29 turns per family, so 400 held only ~14 families
     dedup_translation: float = 0.006  # [m] candidates in one cell of this size
     dedup_rotation: float = np.deg2rad(12.0)  # [rad] and of this angle (approach, closing) are one
     max_contacts: int = 200  # contact grasps (before turning) kept after de-duplication, best first
@@ -108,6 +112,8 @@ class AntipodalConfig:
                               f"raised_span > 0, got {self.raised_depth}, {self.raised_min}, {self.raised_span}")
         if not 0 < self.stroke <= GRIPPER_STROKE + 1e-9:
             raise ConfigError(f"stroke must be in (0, {GRIPPER_STROKE}] m, got {self.stroke}")
+        if self.approach_opening < 0:
+            raise ConfigError(f"approach_opening must be >= 0, got {self.approach_opening}")
         if self.friction <= 0:
             raise ConfigError(f"friction must be > 0, got {self.friction}")
 
@@ -349,12 +355,17 @@ class AntipodalDetector:
         ok = (npts >= cfg.min_points) & (width <= cfg.stroke) & (score > 0)
         return ids[ok], score[ok], width[ok], ((ymin + ymax) / 2)[ok]
 
+    def _open_half(self, width):
+        """Half the approach's opening for grasp widths ``width`` (C,) [m]."""
+        return np.minimum(self.config.stroke, np.asarray(width) + self.config.approach_opening) / 2
+
     def _collision_free(self, P, tree, R, t, width, depth):
         """(C,) bool: no cloud point inside a finger or the palm, and neither below the support plane.
 
         Grasp-frame geometry (x approach, y closing, z height, origin t): fingers span x in
-        (depth - finger_length, depth), |y| in (width/2, width/2 + finger_thickness),
-        |z| < finger_height/2; the palm is the ``palm_size`` box behind the fingers."""
+        (depth - finger_length, depth), |y| in (width/2, o/2 + finger_thickness) with o the approach's
+        opening (``width + approach_opening``, within the stroke: where the fingers stand until they
+        close), |z| < finger_height/2; the palm is the ``palm_size`` box behind the fingers."""
         cfg = self.config
         if len(t) == 0:
             return np.zeros(0, dtype=bool)
@@ -369,15 +380,16 @@ class AntipodalDetector:
         x, y, z = np.moveaxis(np.matmul(P[nn] - t[:, None, :], R), 2, 0)  # (C, K) in the grasp frame
         yy, z = np.abs(y), np.abs(z)
         hw = (width / 2)[:, None]
+        ho = self._open_half(width)[:, None]
         finger = ((x > root) & (x < d - eps) & (z < cfg.finger_height / 2 - eps)
-                  & (yy > hw + eps) & (yy < hw + cfg.finger_thickness))
+                  & (yy > hw + eps) & (yy < ho + cfg.finger_thickness))
         palm = (x <= root) & (x > back + eps) & (yy < pc / 2 - eps) & (z < ph / 2 - eps)
         free = ~np.any((finger | palm) & valid, axis=1)
         if self._plane is not None:  # the support is solid: fingers and palm stay above it
             n, o = self._plane
             unit = np.array([[cy, cz] for cy in (-1.0, 1.0) for cz in (-1.0, 1.0)])  # (4, 2)
             C = len(t)
-            fy = (width / 2 + cfg.finger_thickness)[:, None] * unit[None, :, 0]
+            fy = (self._open_half(width) + cfg.finger_thickness)[:, None] * unit[None, :, 0]
             fz = np.broadcast_to(cfg.finger_height / 2 * unit[None, :, 1], (C, 4))
             py, pz = np.broadcast_to(pc / 2 * unit[:, 0], (C, 4)), np.broadcast_to(ph / 2 * unit[:, 1], (C, 4))
             lx = np.concatenate([np.repeat(root, 4, 1), np.repeat(d, 4, 1),  # finger corners, then palm
@@ -479,7 +491,7 @@ class AntipodalDetector:
         fh, ft = cfg.finger_height / 2, cfg.finger_thickness
         root = depth - cfg.finger_length  # (F,) where the fingers meet the palm (< 0)
         back = root - pa
-        hw = width / 2
+        hw, ho = width / 2, self._open_half(width)  # the slab from the grasp width out to the approach's opening
         r_finger = np.sqrt(np.maximum(root ** 2, depth ** 2) + fh ** 2)  # (F,) fingers' reach from t
         r_palm = np.sqrt(back ** 2 + (ph / 2) ** 2 + (pc / 2) ** 2)  # (F,) the palm's
         free = np.ones((F, T), dtype=bool)
@@ -491,7 +503,7 @@ class AntipodalDetector:
             x0 = np.einsum("fkj,fj->fk", d, u)
             z0 = np.einsum("fkj,fj->fk", d, hu)
             rho = np.hypot(x0, z0)
-            in_slab = (y > (hw + eps)[:, None]) & (y < (hw + ft)[:, None])
+            in_slab = (y > (hw + eps)[:, None]) & (y < (ho + ft)[:, None])
             near = valid & ((in_slab & (rho < r_finger[:, None]))
                             | ((y < pc / 2) & (rho > -root[:, None] - eps) & (rho < r_palm[:, None])))
             fe, ke = np.nonzero(near)
@@ -507,7 +519,7 @@ class AntipodalDetector:
         if self._plane is not None:  # the support is solid: fingers and palm stay above it
             n, o = self._plane
             unit = np.array([[cy, cz] for cy in (-1.0, 1.0) for cz in (-1.0, 1.0)])  # (4, 2)
-            fy = (hw + ft)[:, None] * unit[None, :, 0]  # (F, 4)
+            fy = (ho + ft)[:, None] * unit[None, :, 0]  # (F, 4)
             fz = np.broadcast_to(fh * unit[None, :, 1], (F, 4))
             py, pz = np.broadcast_to(pc / 2 * unit[:, 0], (F, 4)), np.broadcast_to(ph / 2 * unit[:, 1], (F, 4))
             rep = lambda v: np.repeat(v[:, None], 4, 1)  # noqa: E731

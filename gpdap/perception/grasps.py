@@ -192,6 +192,26 @@ def grasp_to_tcp_pose(rotation: np.ndarray, translation: np.ndarray, depth: floa
     return T
 
 
+LIFT_PULL_BACKS = (0.0, 0.02, 0.04, 0.06)  # [m] horizontal, towards the base, tried in turn with the lift
+
+
+def lift_poses(T_base_tcp: np.ndarray, lift: float, pull_backs=LIFT_PULL_BACKS) -> list[np.ndarray]:
+    """Where the TCP may lift a closed grasp to, in the order to try: ``lift`` [m] straight up (base z), then
+    the same height pulled back towards the base's vertical axis by each of ``pull_backs`` [m] (same
+    orientation). At the far edge of the reach, straight up often leaves it (the wrist centre rises beyond
+    the shoulder's reach, or J3 reaches its limit) while up-and-back does not; a lift is the object leaving
+    the table in the gripper, in whichever direction."""
+    T = np.asarray(T_base_tcp, dtype=np.float64)
+    radial = T[:2, 3] / max(float(np.hypot(*T[:2, 3])), 1e-9)
+    out = []
+    for b in pull_backs:
+        Tu = T.copy()
+        Tu[:2, 3] -= float(b) * radial
+        Tu[2, 3] += float(lift)
+        out.append(Tu)
+    return out
+
+
 def grasp_group_tcp_poses(grasps: GraspGroup, **kwargs) -> np.ndarray:
     """(N, 4, 4) TCP poses of every grasp in a group (same frame as the grasps)."""
     return np.stack([grasp_to_tcp_pose(R, t, d, **kwargs)
