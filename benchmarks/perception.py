@@ -7,29 +7,32 @@ Mock pipeline (848x480 MockD405 frames): per-stage timings depth -> cloud (with 
 downsampling) -> detection -> fusion.
 Quality (mock, grasp-and-lift metric of ``sim_mock.metrics``):
   * isolated box: from one wrist view, the grasp the trial's approach planner would execute
-    (``--selection planner``, the default: :func:`gpdap.trial.grasp_choices`, the best grasps in
-    score order, each with its 180-deg flip and turned about the closing axis by
-    ``gpdap.trial.TILTS``, IK of the 8 cm pre-grasp and the grasp, the arm clear of the seen scene)
-    is executed, that very TCP pose, and must lift the box; random box sizes/poses that the reset
+    (``--selection planner``, the default: :func:`gpdap.trial.grasp_choices`, the best grasp
+    families in score order, as many as the trial tries (``TrialConfig.grasp_candidates``), each
+    with its 180-deg flip, turned about the closing axis by ``gpdap.trial.TILTS`` and, where it
+    collides, 1 cm shallower; IK of the 8 cm pre-grasp and the grasp, the arm clear at both) is
+    executed, that very TCP pose, and must lift the box; random box sizes/poses that the reset
     module deems reachable. ``--selection old``: the previous selection (the detected grasp or its
-    180-deg flip only); ``both``: the two side by side from the same detections. Also printed:
-    how often the top-scoring grasp (or a flip/tilt of it) was the one;
+    180-deg flip only, up to 400 grasps); ``both``: the two side by side from the same detections.
+    Also printed: how often the top-scoring grasp (or a flip/tilt of it) was the one;
   * ``medium`` scenes: the same on the target (grasp centre inside the target's box + 1 cm, as a
-    ``gpdap.perception.fusion.ROI``) from a view where the target is >= 80 % visible; the seen
-    scene the arm must clear is all the view saw outside that box (not only the detector's 20 cm
-    crop, ``--seen-crop`` for that), as 3 mm cubes (``--seen-voxel``; 1 cm
-    cubes swell the neighbours by up to ~5 mm, while the few feasible grasps at the edge of the
-    reach pass within millimetres of them, 0.7 mm in one scene inspected) in a CollisionChecker.
-    Outcome codes: lifted / dropped / missed / collision (grasp-and-lift), ik_failed (no grasp on
-    the target reachable), arm_collides (reachable ones all blocked), lift_unreachable (the
-    planner's poses all lack IK 5 cm above, straight or pulled back towards the base: the
-    metric's lift, also planned by the trial, leaves the reach), path_ik_failed (a straight approach IK cannot follow), no_grasp,
-    no_view. ``PERCEPTION_VERBOSE=1`` prints one line per trial.
-    The ground-truth reference (``sim_mock.graspability``, which checks no lift) is printed
-    beside it, never used.
+    ``gpdap.perception.fusion.ROI``) from a view where the target is >= 80 % visible. What the arm
+    keeps clear of (``--collision``): ``layout`` (default), as the trial plans: the scene layout's
+    boxes grown 1.5 cm for the pre-grasp (``planning_checker``), the safety gate's exact boxes at the
+    grasp, and the straight approach and the lift 4 mm clear of them (``TrialConfig.sweep_clearance``);
+    ``seen``, perception alone: all the view saw outside the target's box (not only the detector's
+    20 cm crop, ``--seen-crop`` for that), as 3 mm cubes (``--seen-voxel``) in a CollisionChecker at
+    the pre-grasp and the grasp, nothing on the path. Outcome codes: lifted / dropped / missed /
+    collision (grasp-and-lift), ik_failed (no grasp on the target reachable), arm_collides
+    (reachable ones all blocked), lift_unreachable (the planner's poses all lack IK 5 cm above,
+    straight or pulled back towards the base: the metric's lift, also planned by the trial, leaves
+    the reach), path_ik_failed (a straight approach IK cannot follow), no_grasp, no_view.
+    ``PERCEPTION_VERBOSE=1`` prints one line per trial. The ground-truth reference
+    (``sim_mock.graspability``: a face grasp with IK of pre-grasp, grasp and lift, the arm clear at
+    pre-grasp (by 1.5 cm) and grasp (by 0 mm)) is printed beside it, never used.
 
 Run: ``.venv/bin/python benchmarks/perception.py [--boxes 50] [--scenes 20] [--seed 0] [--selection planner|old|both]
-[--speed-only]``
+[--collision layout|seen] [--speed-only]``
 (``--seed k`` draws other boxes, views and scenes: a check that the figures are not tuned to one set).
 Single-threaded BLAS (OPENBLAS/OMP_NUM_THREADS=1) unless already set; the machine's load is
 printed with the figures because the wall times depend on it.
@@ -437,10 +440,11 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     from sim_mock.world import World
 
     rng = np.random.default_rng(seed)
-    pipe, feasible, res = None, 0, {k: ([], []) for k in _sels()}
+    pipe, feasible, clear, res = None, 0, 0, {k: ([], []) for k in _sels()}
     for i in range(n):
         spec = generate_scene(level, seed=first_scene + i)
         feasible += oracle_feasible(spec)
+        clear += _oracle_clear(spec)
         world = World.from_scene(spec)
         pipe = pipe or MockPipeline(world.T_flange_cam)
         tb = spec.target
@@ -458,9 +462,25 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     for k, (outcomes, ranks) in res.items():
         _summary(f"{level} scenes, target >= 80 % visible, {n} scenes [{k} selection]", outcomes, ranks)
     print(f"  reference: {feasible}/{n} scenes have any antipodal face grasp of the target that IK reaches "
-          "(8 cm pre-grasp) with a collision-free arm (ground truth, coal checker)")
+          "(8 cm pre-grasp) with a collision-free arm (ground truth, coal checker); "
+          f"{clear}/{n} have one whose arm at the grasp also keeps the trial's sweep clearance (4 mm) from "
+          "the obstacles")
     if pipe is not None:
         pipe.report()
+
+
+def _oracle_clear(spec) -> bool:
+    """Ground truth: has the target a feasible face grasp whose arm at the grasp, open, keeps
+    ``TrialConfig.sweep_clearance`` from every obstacle (the oracle itself asks 0 mm there)?"""
+    from gpdap.kinematics.collision import CollisionChecker
+    from gpdap.trial import TrialConfig
+    from gpdap.trial_backends import layout_obstacles
+    from sim_mock.graspability import PREGRASP_MARGIN, feasible_grasps
+
+    g = feasible_grasps(spec.target, spec.obstacles, pregrasp_margin=PREGRASP_MARGIN)
+    chk = CollisionChecker(obstacles=tuple(layout_obstacles({"obstacles": [o.to_dict() for o in spec.obstacles]})),
+                           margin=TrialConfig().sweep_clearance)
+    return any(not chk.check(q, w).colliding for q, w in zip(g.q_grasp, g.widths))
 
 
 def _summary(title, outcomes, ranks):

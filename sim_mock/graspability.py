@@ -8,14 +8,19 @@ centre of the top face (:func:`gpdap.perception.grasps.grasp_to_tcp_pose`, depth
 
 * the 8 cm pre-grasp has IK (seeded at ``READY_Q``, nearest branch) and the grasp has IK seeded
   at the pre-grasp's solution (the closed form of :func:`gpdap.kinematics.ik.analytic_candidates`
-  must exist, then :func:`gpdap.kinematics.solve_ik` without random restarts), and
+  must exist, then :func:`gpdap.kinematics.solve_ik` without random restarts), and so has one of
+  the metric's lift poses 5 cm up (:func:`gpdap.perception.grasps.lift_poses`: straight up, else
+  pulled back towards the base; ``lift=0`` drops this; with the pull-back it changed no scene of
+  500 seeds compared), and
 * the arm at both configurations, gripper open to the box side + 36 mm (at most the stroke), is
   free of self, table and obstacle collision (:class:`gpdap.kinematics.collision.CollisionChecker`,
   the wrist D405's housing at the nominal mount included, as the safety gate has it), and at the
   pre-grasp it also keeps ``pregrasp_margin`` [m] from every obstacle: the trial's grasp executor
   plans with obstacles grown by 1.5 cm (``gpdap.trial_backends.planning_checker``), so a grasp
   whose pre-grasp is closer than that is one the trial would never try (``sim_mock.reset`` passes
-  ``ResetConfig.grasp_margin``, 0.015 m).
+  ``ResetConfig.grasp_margin``, 0.015 m); at the grasp it keeps ``grasp_clearance`` [m]: the
+  trial's approach and lift keep ``TrialConfig.sweep_clearance`` (4 mm) from the exact boxes, the
+  arm lagging a planned line by a millimetre or two (``ResetConfig.grasp_clearance``, 0.004 m).
 
 Only the straight-line end points are checked (not the path); the target box itself is not an
 obstacle. The IK and the self/table part depend only on the target, so :class:`TargetGrasps`
@@ -48,6 +53,7 @@ STANDOFF = 0.08  # [m] pre-grasp distance along the approach
 DEPTH = 0.02  # [m] fingertips past the top face's centre
 LIFT = 0.05  # [m] the grasp-and-lift metric's lift (sim_mock.metrics.grasp_and_lift), straight up
 PREGRASP_MARGIN = 0.015  # [m] the trial's planning inflation (gpdap.trial_backends.planning_checker)
+GRASP_CLEARANCE = 0.004  # [m] the arm's clearance at the grasp (gpdap.trial.TrialConfig.sweep_clearance)
 _BOUND_PAD = 0.005  # [m] extra slack on the sphere bound (it only decides what to check exactly)
 
 
@@ -157,8 +163,9 @@ class TargetGrasps:
     ``q_pregrasp`` / ``q_grasp`` (N, 6) [rad], ``widths`` (N,) [m] gripper opening checked."""
 
     def __init__(self, target=None, *, tilts_deg=TILTS_DEG, q_seed=READY_Q, pregrasp_margin: float = 0.0,
-                 lift: float = LIFT, _arrays=None):
+                 grasp_clearance: float = 0.0, lift: float = LIFT, _arrays=None):
         self.pregrasp_margin = float(pregrasp_margin)
+        self.grasp_clearance = float(grasp_clearance)
         if _arrays is not None:
             self._a = _arrays
             return
@@ -210,7 +217,8 @@ class TargetGrasps:
 
         The sphere bound picks the (configuration, shape) pairs that may touch; coal's signed
         distance between that shape and the box decides (colliding below 0, as the checker). At the
-        pre-grasp the box is grown by ``pregrasp_margin`` on every side first."""
+        pre-grasp the box is grown by ``pregrasp_margin`` on every side first; at the grasp a distance
+        below ``grasp_clearance`` counts as colliding."""
         n = len(self)
         if n == 0:
             return np.zeros(0, dtype=bool)
@@ -222,7 +230,8 @@ class TargetGrasps:
         R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         local = (sph[..., :3] - c) @ R  # (N, 2, P, 3) in the box frame
         d = np.linalg.norm(np.maximum(np.abs(local) - hs[None, :, None, :], 0.0), axis=-1)
-        near_sph = d < sph[..., 3] + _BOUND_PAD  # (N, 2, P)
+        thr = np.array([0.0, self.grasp_clearance])  # distance below which a pair counts, per configuration
+        near_sph = d < sph[..., 3] + _BOUND_PAD + thr[None, :, None]  # (N, 2, P)
         free = np.ones(n, dtype=bool)
         if not near_sph.any():
             return free
@@ -234,12 +243,12 @@ class TargetGrasps:
                 continue
             T = shape_T[i, j, k]
             res.clear()
-            if coal.distance(geoms[k], coal.Transform3s(T[:3, :3], T[:3, 3]), g_boxes[j], tf_box, req, res) < 0.0:
+            if coal.distance(geoms[k], coal.Transform3s(T[:3, :3], T[:3, 3]), g_boxes[j], tf_box, req, res) < thr[j]:
                 free[i] = False
         return free
 
     def subset(self, mask) -> "TargetGrasps":
-        return TargetGrasps(pregrasp_margin=self.pregrasp_margin,
+        return TargetGrasps(pregrasp_margin=self.pregrasp_margin, grasp_clearance=self.grasp_clearance,
                             _arrays={k: v[np.asarray(mask, dtype=bool)] for k, v in self._a.items()})
 
     def without(self, box) -> "TargetGrasps":
@@ -257,6 +266,8 @@ def feasible_grasps(target, obstacles=(), **kwargs) -> TargetGrasps:
     return g
 
 
-def oracle_feasible(spec, tilts_deg=TILTS_DEG, pregrasp_margin: float = PREGRASP_MARGIN) -> bool:
+def oracle_feasible(spec, tilts_deg=TILTS_DEG, pregrasp_margin: float = PREGRASP_MARGIN,
+                    grasp_clearance: float = GRASP_CLEARANCE) -> bool:
     """Does the scene's target have any feasible face grasp among its obstacles (ground truth)?"""
-    return bool(feasible_grasps(spec.target, spec.obstacles, tilts_deg=tilts_deg, pregrasp_margin=pregrasp_margin))
+    return bool(feasible_grasps(spec.target, spec.obstacles, tilts_deg=tilts_deg, pregrasp_margin=pregrasp_margin,
+                                grasp_clearance=grasp_clearance))

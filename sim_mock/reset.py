@@ -35,7 +35,12 @@ target from the initial VIEW, they do not make it ungraspable). With it, for bot
   draws another position;
 * an obstacle candidate that leaves the target no feasible grasp (the pre-grasp must also keep
   ``grasp_margin``, 1.5 cm, from it: the clearance the trial's grasp executor plans with) is
-  rejected like an overlapping one (the view-cone/corridor/area order of the attempts stays), so every scene has at least one.
+  rejected like an overlapping one (the view-cone/corridor/area order of the attempts stays), so every scene has at least one;
+  at the grasp itself the arm must keep ``grasp_clearance`` (4 mm) from the obstacle, the clearance the
+  trial's approach and lift keep (``TrialConfig.sweep_clearance``): without it, in 27 of 60 medium
+  scenes measured the only feasible grasps passed within 4 mm, and the arm, lagging its line by a
+  millimetre or two, grazed the obstacle (``benchmarks/perception.py``). It costs occlusion
+  (benchmarks/scene.py, 200 seeds: 58.5 / 54.5 / 54.0 % -> 51.5 / 51.0 / 47.0 %).
 
 The same rule for ``"random"`` keeps the ablation fair: both placements make only graspable scenes.
 Cost: a tall view-cone obstacle right in front of a target at the edge of reach usually blocks the
@@ -89,6 +94,7 @@ class ResetConfig:
     target_min_grasps: int = 3  # feasible face grasps the target needs before any obstacle
     graspable_step: float = 0.01  # [m] the target moves inward along its bearing until it has them
     grasp_margin: float = 0.015  # [m] pre-grasp clearance from obstacles (the trial plans with them grown by this)
+    grasp_clearance: float = 0.004  # [m] the arm's clearance from obstacles at the grasp (TrialConfig.sweep_clearance)
 
     def __post_init__(self):
         if self.target_side[1] >= GRIPPER_STROKE:
@@ -101,6 +107,9 @@ class ResetConfig:
                 raise ConfigError(f"{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
         if self.target_min_grasps < 1 or not 0 < self.graspable_step <= 0.05:
             raise ConfigError("target_min_grasps must be >= 1 and graspable_step in (0, 0.05] m")
+        if not (0.0 <= self.grasp_margin < 0.1 and 0.0 <= self.grasp_clearance < 0.05):
+            raise ConfigError(f"grasp_margin must be in [0, 0.1) m and grasp_clearance in [0, 0.05) m, got "
+                              f"{self.grasp_margin}, {self.grasp_clearance}")
 
 
 DEFAULT_CONFIG = ResetConfig()
@@ -216,7 +225,8 @@ def _place_target_farthest(rng, size, cfg: ResetConfig) -> tuple[SceneBox, Targe
         if not cfg.require_graspable:
             return box, None
         while r >= r_lo - 1e-9:  # inward (no random draws) until the target has enough grasps
-            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin,
+                                   grasp_clearance=cfg.grasp_clearance)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
             r -= cfg.graspable_step
@@ -233,7 +243,8 @@ def _place_target_random(rng, size, cfg: ResetConfig) -> tuple[SceneBox, TargetG
             box = SceneBox("target", c, size, yaw, TARGET_RGBA)
             if not cfg.require_graspable:
                 return box, None
-            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin)
+            grasps = TargetGrasps(box, q_seed=cfg.initial_q, pregrasp_margin=cfg.grasp_margin,
+                                   grasp_clearance=cfg.grasp_clearance)
             if len(grasps) >= cfg.target_min_grasps:
                 return box, grasps
     raise ConfigError("no reachable target position in the square region: check ResetConfig.region_*")

@@ -92,6 +92,8 @@ def test_config_validation():
         ResetConfig(target_min_grasps=0)
     with pytest.raises(ConfigError, match="graspable_step"):
         ResetConfig(graspable_step=0.0)
+    with pytest.raises(ConfigError, match="grasp_clearance"):
+        ResetConfig(grasp_clearance=-0.001)
 
 
 def test_pregrasp_margin_matches_a_checker_with_the_grown_box():
@@ -117,9 +119,35 @@ def test_pregrasp_margin_matches_a_checker_with_the_grown_box():
     assert differ > 0  # the margin mattered for some boxes
 
 
+def test_grasp_clearance_matches_a_checker_with_that_margin():
+    """With grasp_clearance the grasp counts as blocked where a checker with that margin on the exact box
+    collides (the trial's approach keeps TrialConfig.sweep_clearance); the pre-grasp rule is unchanged."""
+    target = SceneBox("t", (0.52, -0.03, 0.03), (0.035, 0.04, 0.06), -0.2)
+    m, c = 0.015, 0.004
+    gm, gc = TargetGrasps(target, pregrasp_margin=m), TargetGrasps(target, pregrasp_margin=m, grasp_clearance=c)
+    rng = np.random.default_rng(4)
+    differ = 0
+    for _ in range(25):
+        size = np.array([*rng.uniform(0.04, 0.09, 2), rng.uniform(0.06, 0.16)])
+        xy = np.asarray(target.center[:2]) + rng.uniform(-0.12, 0.12, 2)
+        box = SceneBox("o", (*xy, size[2] / 2), tuple(size), rng.uniform(-np.pi, np.pi))
+        grown = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size + 2 * m, box.yaw)])
+        near = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size, box.yaw)], margin=c)
+        ref = np.array([not grown.check(qp, w).colliding and not near.check(qg, w).colliding
+                        for qp, qg, w in zip(gc.q_pregrasp, gc.q_grasp, gc.widths)])
+        got = gc.free_of(box)
+        assert np.array_equal(got, ref)
+        assert not np.any(got & ~gm.free_of(box))  # the clearance only ever removes grasps
+        differ += int(np.sum(got != gm.free_of(box)))
+    assert differ > 0
+    assert gc.subset(np.ones(len(gc), bool)).grasp_clearance == c
+
+
 def test_reset_scenes_have_a_grasp_the_trial_planner_accepts():
     """Every reset-module scene keeps a face grasp whose pre-grasp clears the trial's planning checker
-    (obstacles grown 1.5 cm, the wrist camera's housing) and whose grasp clears the safety gate."""
+    (obstacles grown 1.5 cm, the wrist camera's housing) and whose grasp clears the safety gate, with
+    the trial's sweep clearance to spare."""
+    from gpdap.trial import TrialConfig
     from gpdap.trial_backends import make_gate, planning_checker
 
     for level in ("simple", "medium", "hard"):
@@ -128,7 +156,8 @@ def test_reset_scenes_have_a_grasp_the_trial_planner_accepts():
             scene = spec.to_dict()
             planner = planning_checker(scene, T_flange_cam=np.asarray(spec.T_flange_cam))
             gate = make_gate(scene).collision
+            sweep = CollisionChecker(obstacles=gate.obstacles, margin=TrialConfig().sweep_clearance)
             g = feasible_grasps(spec.target, spec.obstacles, pregrasp_margin=0.015)
             ok = [not planner.check(qp).colliding and not gate.check(qg, w).colliding
-                  for qp, qg, w in zip(g.q_pregrasp, g.q_grasp, g.widths)]
+                  and not sweep.check(qg, w).colliding for qp, qg, w in zip(g.q_pregrasp, g.q_grasp, g.widths)]
             assert any(ok), (level, seed, len(g))

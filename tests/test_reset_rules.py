@@ -61,9 +61,11 @@ def test_target_is_farthest_in_region():
 
 def test_first_obstacle_cuts_the_line_of_sight():
     """Rule 2: the camera-to-target ray passes through the first obstacle's footprint below its top
-    (in most scenes: where no view-cone position leaves the target a grasp, rule 3 takes over)."""
+    (in many scenes: where no view-cone position leaves the target a grasp with the trial's clearances,
+    rule 3 takes over; 17 of these 40 with the 4 mm grasp clearance, 6 of the first 10 without it;
+    random placement puts an obstacle in the way in 1-2 % of scenes)."""
     hits = 0
-    for seed in range(10):
+    for seed in range(40):
         s = generate_scene("simple", seed)
         cam = s.T_base_cam[:3, 3]
         t = np.array(s.target.center)
@@ -78,7 +80,7 @@ def test_first_obstacle_cuts_the_line_of_sight():
                 hits += 1
                 break
         assert fp.shape == (4, 2)
-    assert hits >= 6
+    assert hits >= 12
 
 
 def test_json_round_trip_and_errors():
