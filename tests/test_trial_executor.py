@@ -154,3 +154,33 @@ def test_the_lift_after_closing_is_planned_from_where_the_driver_will_step_from(
     assert lift is not None and runner._gate_ok(lift.q, start)
     arm.config = PiperConfig()
     assert runner._stream(lift.q, "lift").completed
+
+
+def test_the_approach_and_lift_keep_the_sweep_clearance_from_the_layouts_boxes(make_runner):
+    """A configuration 3 mm from a layout box passes the gate (exact boxes) but not the executor's sweep check,
+    which keeps TrialConfig.sweep_clearance (4 mm): the arm lags a planned line by a millimetre or two."""
+    from gpdap.kinematics import forward_kinematics
+    from gpdap.kinematics.collision import CollisionChecker, Obstacle
+
+    q = READY_Q.copy()
+    tcp = forward_kinematics(q)[:3, 3]
+    box = {"name": "block", "center": [float(tcp[0]), float(tcp[1]), 0.5 * float(tcp[2])],
+           "size": [0.12, 0.12, 0.02], "yaw": 0.0, "rgba": [0.5, 0.5, 0.5, 1.0], "mass": 1.0}
+
+    def within(z, m):  # is the arm closer than m to the block at height z?
+        o = Obstacle.from_box([box["center"][0], box["center"][1], z], box["size"], 0.0)
+        return CollisionChecker(obstacles=(o,), margin=m).check(q, 0.07).colliding
+
+    lo, hi = 0.01, float(tcp[2])  # block centre heights: far below the gripper, up at the TCP
+    assert not within(lo, 0.003) and within(hi, 0.003)
+    for _ in range(40):  # the height where the block is 3 mm from the arm
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if within(mid, 0.003) else (mid, hi)
+    box["center"][2] = lo
+    assert not within(lo, 0.0) and within(lo, 0.0031)
+    r = make_runner([box])
+    assert r.cfg.sweep_clearance == pytest.approx(0.004)
+    assert not r.arm.safety.collision.check(q, 0.07).colliding  # the gate would pass it
+    assert not r._sweep_clear(q[None], 0.07)
+    box["center"][2] -= 0.003  # 6 mm from the arm: clear
+    assert make_runner([box])._sweep_clear(q[None], 0.07)
