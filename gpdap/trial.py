@@ -305,7 +305,7 @@ def _about_closing(R: np.ndarray, a: float) -> np.ndarray:
     return R @ np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-SHALLOWER_STEP = 0.01  # [m] a grasp that collides is also tried this much shallower, again and again,
+SHALLOWER_STEP = 0.01  # [m] a grasp that collides is tried again this much shallower, step by step,
 MIN_GRASP_DEPTH = 0.02  # [m] down to fingertips this far past the contact surface (or the detected depth if less)
 
 
