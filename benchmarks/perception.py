@@ -436,6 +436,7 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     within 20 cm of the target's centre (the ROI a target-driven system looks at, with room for the
     gripper's collision check); grasps whose centre is inside the target box (+1 cm)."""
     from gpdap.perception.fusion import ROI
+    from gpdap.trial import TrialConfig
     from sim_mock.reset import generate_scene
     from sim_mock.world import World
 
@@ -443,8 +444,8 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
     pipe, feasible, clear, res = None, 0, 0, {k: ([], []) for k in _sels()}
     for i in range(n):
         spec = generate_scene(level, seed=first_scene + i)
-        feasible += oracle_feasible(spec)
-        clear += _oracle_clear(spec)
+        feasible += oracle_feasible(spec, grasp_clearance=0.0)
+        clear += oracle_feasible(spec, grasp_clearance=TrialConfig().sweep_clearance)
         world = World.from_scene(spec)
         pipe = pipe or MockPipeline(world.T_flange_cam)
         tb = spec.target
@@ -467,20 +468,6 @@ def bench_scenes(n, level="medium", seed=0, first_scene=1000):
           "the obstacles")
     if pipe is not None:
         pipe.report()
-
-
-def _oracle_clear(spec) -> bool:
-    """Ground truth: has the target a feasible face grasp whose arm at the grasp, open, keeps
-    ``TrialConfig.sweep_clearance`` from every obstacle (the oracle itself asks 0 mm there)?"""
-    from gpdap.kinematics.collision import CollisionChecker
-    from gpdap.trial import TrialConfig
-    from gpdap.trial_backends import layout_obstacles
-    from sim_mock.graspability import PREGRASP_MARGIN, feasible_grasps
-
-    g = feasible_grasps(spec.target, spec.obstacles, pregrasp_margin=PREGRASP_MARGIN)
-    chk = CollisionChecker(obstacles=tuple(layout_obstacles({"obstacles": [o.to_dict() for o in spec.obstacles]})),
-                           margin=TrialConfig().sweep_clearance)
-    return any(not chk.check(q, w).colliding for q, w in zip(g.q_grasp, g.widths))
 
 
 def _summary(title, outcomes, ranks):

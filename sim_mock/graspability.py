@@ -51,7 +51,7 @@ from gpdap.perception.grasps import TIP_BEYOND_TCP, lift_poses
 TILTS_DEG = tuple(range(-70, 71, 10))
 STANDOFF = 0.08  # [m] pre-grasp distance along the approach
 DEPTH = 0.02  # [m] fingertips past the top face's centre
-LIFT = 0.05  # [m] the grasp-and-lift metric's lift (sim_mock.metrics.grasp_and_lift), straight up
+LIFT = 0.05  # [m] the grasp-and-lift metric's lift (sim_mock.metrics.grasp_and_lift): up, or up and pulled back
 PREGRASP_MARGIN = 0.015  # [m] the trial's planning inflation (gpdap.trial_backends.planning_checker)
 GRASP_CLEARANCE = 0.004  # [m] the arm's clearance at the grasp (gpdap.trial.TrialConfig.sweep_clearance)
 _BOUND_PAD = 0.005  # [m] extra slack on the sphere bound (it only decides what to check exactly)

@@ -96,51 +96,43 @@ def test_config_validation():
         ResetConfig(grasp_clearance=-0.001)
 
 
-def test_pregrasp_margin_matches_a_checker_with_the_grown_box():
-    """With pregrasp_margin the pre-grasp is checked against the box grown on every side, the grasp
-    against the exact box -- what the trial's planner (grown 1.5 cm) and safety gate (exact) check."""
+def _margins_match_checkers(m, c, seed, spread):
+    """Random boxes near a target: ``TargetGrasps(pregrasp_margin=m, grasp_clearance=c).free_of`` equals a
+    checker with the box grown by m at the pre-grasp and one with margin c on the exact box at the grasp,
+    and only ever removes grasps that the looser rules (m and c both 0 where given) keep. Returns how many
+    grasp verdicts the rules changed."""
     target = SceneBox("t", (0.52, -0.03, 0.03), (0.035, 0.04, 0.06), -0.2)
-    m = 0.015
-    g0, gm = TargetGrasps(target), TargetGrasps(target, pregrasp_margin=m)
-    rng = np.random.default_rng(3)
+    loose = TargetGrasps(target, pregrasp_margin=0.0 if c == 0 else m)
+    strict = TargetGrasps(target, pregrasp_margin=m, grasp_clearance=c)
+    rng = np.random.default_rng(seed)
     differ = 0
     for _ in range(25):
         size = np.array([*rng.uniform(0.04, 0.09, 2), rng.uniform(0.06, 0.16)])
-        xy = np.asarray(target.center[:2]) + rng.uniform(-0.15, 0.15, 2)
+        xy = np.asarray(target.center[:2]) + rng.uniform(-spread, spread, 2)
         box = SceneBox("o", (*xy, size[2] / 2), tuple(size), rng.uniform(-np.pi, np.pi))
         grown = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size + 2 * m, box.yaw)])
-        exact = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size, box.yaw)])
-        ref = np.array([not grown.check(qp, w).colliding and not exact.check(qg, w).colliding
-                        for qp, qg, w in zip(gm.q_pregrasp, gm.q_grasp, gm.widths)])
-        got = gm.free_of(box)
+        near = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size, box.yaw)], margin=c)
+        ref = np.array([not grown.check(qp, w).colliding and not near.check(qg, w).colliding
+                        for qp, qg, w in zip(strict.q_pregrasp, strict.q_grasp, strict.widths)])
+        got = strict.free_of(box)
         assert np.array_equal(got, ref)
-        assert not np.any(got & ~g0.free_of(box))  # the margin only ever removes grasps
-        differ += int(np.sum(got != g0.free_of(box)))
-    assert differ > 0  # the margin mattered for some boxes
+        assert not np.any(got & ~loose.free_of(box))  # the stricter rule only ever removes grasps
+        differ += int(np.sum(got != loose.free_of(box)))
+    return differ
+
+
+def test_pregrasp_margin_matches_a_checker_with_the_grown_box():
+    """With pregrasp_margin the pre-grasp is checked against the box grown on every side, the grasp
+    against the exact box -- what the trial's planner (grown 1.5 cm) and safety gate (exact) check."""
+    assert _margins_match_checkers(0.015, 0.0, seed=3, spread=0.15) > 0  # the margin mattered for some boxes
 
 
 def test_grasp_clearance_matches_a_checker_with_that_margin():
     """With grasp_clearance the grasp counts as blocked where a checker with that margin on the exact box
     collides (the trial's approach keeps TrialConfig.sweep_clearance); the pre-grasp rule is unchanged."""
-    target = SceneBox("t", (0.52, -0.03, 0.03), (0.035, 0.04, 0.06), -0.2)
-    m, c = 0.015, 0.004
-    gm, gc = TargetGrasps(target, pregrasp_margin=m), TargetGrasps(target, pregrasp_margin=m, grasp_clearance=c)
-    rng = np.random.default_rng(4)
-    differ = 0
-    for _ in range(25):
-        size = np.array([*rng.uniform(0.04, 0.09, 2), rng.uniform(0.06, 0.16)])
-        xy = np.asarray(target.center[:2]) + rng.uniform(-0.12, 0.12, 2)
-        box = SceneBox("o", (*xy, size[2] / 2), tuple(size), rng.uniform(-np.pi, np.pi))
-        grown = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size + 2 * m, box.yaw)])
-        near = CollisionChecker(obstacles=[Obstacle.from_box(box.center, size, box.yaw)], margin=c)
-        ref = np.array([not grown.check(qp, w).colliding and not near.check(qg, w).colliding
-                        for qp, qg, w in zip(gc.q_pregrasp, gc.q_grasp, gc.widths)])
-        got = gc.free_of(box)
-        assert np.array_equal(got, ref)
-        assert not np.any(got & ~gm.free_of(box))  # the clearance only ever removes grasps
-        differ += int(np.sum(got != gm.free_of(box)))
-    assert differ > 0
-    assert gc.subset(np.ones(len(gc), bool)).grasp_clearance == c
+    assert _margins_match_checkers(0.015, 0.004, seed=4, spread=0.12) > 0
+    g = TargetGrasps(SceneBox("t", (0.52, -0.03, 0.03), (0.035, 0.04, 0.06), -0.2), grasp_clearance=0.004)
+    assert g.subset(np.ones(len(g), bool)).grasp_clearance == 0.004
 
 
 def test_reset_scenes_have_a_grasp_the_trial_planner_accepts():

@@ -29,8 +29,9 @@ Pipeline, in the camera frame (points in metres):
    axis keeps each gripper point at its distance from the grasp centre, so one neighbourhood
    serves all turns): no cloud point inside either finger or the palm (PiPER geometry from
    ``gpdap.kinematics.model``; each finger's slab from the grasp width out to the approach's
-   opening, ``approach_opening`` wider, where the executor holds them until they close), and no finger or palm corner below the support plane (the table
-   is solid, though only its surface is seen; its own points are left to this rule). Each free
+   opening, ``approach_opening`` wider, where the executor holds them until they close), and no
+   finger or palm corner below the support plane (the table is solid, though only its surface is
+   seen; its own points are left to this rule). Each free
    turn is a grasp, scored by its contact quality scaled down by up to ``view_weight`` the further
    the approach is from the camera's line of sight (what the fingers pass was seen); the best
    ``max_grasps``, sorted by score.
